@@ -1,0 +1,42 @@
+# sim_rig: the simulated HIS half-car rig. Values marked (interp.) are this project's choice:
+# the paper gives none (DESIGN.md section 3). SI units unless the name says otherwise.
+sim_rig:
+  ros__parameters:
+    model_file: models/paper_t0.yaml   # plant, looked up in this config folder
+    physics_rate_hz: 1000.0
+    publish_rate_hz: 200.0             # LVDT sampling and every other output
+    real_time_factor: 1.0              # >1 needs publish_clock: true
+    publish_clock: false
+    disturbance_timeout_s: 0.5
+    actuator:                          # (interp.) motor + 5 mm/rev ball screw
+      speed_time_constant_s: 0.01
+      max_speed_rad_s: 314.0           # 3000 rpm
+      lead_m_per_rev: 0.005
+      travel_limit_m: 0.04
+      moment_gain_nm_per_m: 1630.0     # g*km = 1.3e-3 kN*m/rad in the paper's units
+      command_timeout_s: 0.1
+    circuit:                           # (interp.)
+      precharge_pa: 200000.0
+      roll_pressure_pa_per_rad: 590000.0
+      moment_per_pressure_m3: 0.0008
+    lvdt:
+      lever_arm_m: 0.5
+      sensitivity_v_per_m: 100.0       # +/-10 V over +/-0.1 m
+      offset_v: 0.0
+      stroke_m: 0.1
+      rail_v: 10.5
+      noise_std_v: 0.01                # 0.1 mm rms per sensor
+      seed: 1
+    fault_left:
+      mode: none                       # none, nan, inf, stuck, spike, dropout, out_of_stroke
+      spike_v: 2.0
+      spike_probability: 0.02
+    fault_right:
+      mode: none
+      spike_v: 2.0
+      spike_probability: 0.02
+    drop:
+      mode: step                       # step (sudden roll moment) or release (from an angle)
+      target_peak_deg: 4.56            # the paper's passive drop-test peak
+      moment_nm: 0.0                   # 0: sized from target_peak_deg
+      release_angle_deg: 4.56

@@ -1,0 +1,1 @@
+"""Pure numerics and models: no rclpy, no message packages, no clocks, no logging."""

@@ -1,0 +1,196 @@
+"""Parameter dataclasses: defaults, units in names, bounds in metadata, validation on creation.
+
+One frozen dataclass per component. ``param()`` declares a field with its bounds and a
+description; ``Params.__post_init__`` checks every field, so an invalid object cannot exist.
+The same dataclasses are turned into declared ROS parameters by ``his_control.ros.params`` and
+loaded offline from the YAML files in ``config/`` by :func:`load_node_yaml`.
+Nested dataclass fields give dotted parameter names (``actuator.max_speed_rad_s``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping, TypeVar
+
+import yaml
+
+from his_control.core.errors import ConfigError
+
+P = TypeVar('P', bound='Params')
+
+_SCALAR_TYPES = (bool, int, float, str)
+
+
+def param(default: Any, description: str, *, lo: float | None = None,
+          hi: float | None = None, lo_open: bool = False,
+          choices: tuple[str, ...] | None = None, read_only: bool = False) -> Any:
+    """Declare a parameter field: default, description, inclusive bounds (or choices)."""
+    meta = {'description': description, 'lo': lo, 'hi': hi, 'lo_open': lo_open,
+            'choices': choices, 'read_only': read_only}
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def nested(cls: type[Params]) -> Any:
+    """Declare a field holding a nested parameter group (dotted names ``field.sub``)."""
+    return dataclasses.field(default_factory=cls, metadata={'nested': cls})
+
+
+def _nested_type(f: dataclasses.Field[Any]) -> type[Params] | None:
+    return f.metadata.get('nested')
+
+
+class Params:
+    """Base of the parameter dataclasses: validates every field after construction."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if _nested_type(f) is not None:
+                if not isinstance(value, f.metadata['nested']):
+                    raise ConfigError(f'{f.name}: expected a {f.metadata["nested"].__name__}')
+                continue
+            object.__setattr__(self, f.name, _check_field(type(self).__name__, f, value))
+        self.check()
+
+    def check(self) -> None:
+        """Cross-field checks; subclasses raise ConfigError with the reason."""
+
+
+def _check_field(owner: str, f: dataclasses.Field[Any], value: Any) -> Any:
+    meta = f.metadata
+    name = f.name
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f'{name}={value!r}: expected true or false')
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f'{name}={value!r}: expected a number')
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f'{name}={value!r}: must be finite')
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f'{name}={value!r}: expected an integer')
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f'{name}={value!r}: expected a string')
+        if meta.get('choices') and value not in meta['choices']:
+            raise ConfigError(
+                f'{name}={value!r}: must be one of {", ".join(meta["choices"])}')
+        return value
+    elif isinstance(default, list):
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise ConfigError(f'{name}={value!r}: expected a list of numbers')
+        value = [float(v) for v in value]
+        if not all(math.isfinite(v) for v in value):
+            raise ConfigError(f'{name}={value!r}: every element must be finite')
+        return value
+    lo, hi = meta.get('lo'), meta.get('hi')
+    if lo is not None:
+        if meta.get('lo_open') and not value > lo:
+            raise ConfigError(f'{name}={value!r}: must be greater than {lo} '
+                              f'({meta["description"]})')
+        if not meta.get('lo_open') and value < lo:
+            raise ConfigError(f'{name}={value!r}: must be at least {lo} '
+                              f'({meta["description"]})')
+    if hi is not None and value > hi:
+        raise ConfigError(f'{name}={value!r}: must be at most {hi} ({meta["description"]})')
+    return value
+
+
+def flat_fields(cls: type[Params], prefix: str = '') -> dict[str, dataclasses.Field[Any]]:
+    """Map dotted parameter names to their fields, nested dataclasses included."""
+    out: dict[str, dataclasses.Field[Any]] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        t = _nested_type(f)
+        if t is not None:
+            out.update(flat_fields(t, f'{prefix}{f.name}.'))
+        else:
+            out[prefix + f.name] = f
+    return out
+
+
+def to_flat(obj: Params, prefix: str = '') -> dict[str, Any]:
+    """Dotted-name values of a parameter object (lists copied)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out.update(to_flat(value, f'{prefix}{f.name}.'))  # type: ignore[arg-type]
+        else:
+            out[prefix + f.name] = list(value) if isinstance(value, list) else value
+    return out
+
+
+def from_flat(cls: type[P], values: Mapping[str, Any], prefix: str = '',
+              base: P | None = None) -> P:
+    """Build ``cls`` from dotted names; unknown names are refused; missing keep the default.
+
+    ``base`` gives the values for names not in ``values`` (a parameter change at run time).
+    """
+    known = flat_fields(cls, prefix)
+    unknown = sorted(k for k in values if k.startswith(prefix) and k not in known)
+    if unknown:
+        raise ConfigError(f'unknown parameter(s) {", ".join(unknown)} for {cls.__name__}; '
+                          f'known: {", ".join(sorted(known))}')
+    return _build(cls, values, prefix, base)
+
+
+def _build(cls: type[P], values: Mapping[str, Any], prefix: str, base: P | None) -> P:
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        t = _nested_type(f)
+        name = prefix + f.name
+        if t is not None:
+            sub_base = getattr(base, f.name) if base is not None else None
+            kwargs[f.name] = _build(t, values, name + '.', sub_base)
+        elif name in values:
+            kwargs[f.name] = values[name]
+        elif base is not None:
+            kwargs[f.name] = getattr(base, f.name)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f'{prefix}{exc}') from None
+    except TypeError as exc:
+        raise ConfigError(f'{prefix}{cls.__name__}: {exc}') from None
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[prefix + str(key)] = value
+    return out
+
+
+def load_node_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
+    """Read the ``ros__parameters`` of ``node_name`` from a ROS 2 parameter file, flattened.
+
+    Accepts the node name with or without a leading slash, and the ``/**`` wildcard.
+    """
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f'cannot read parameter file {path}: {exc}') from None
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f'parameter file {path}: expected a mapping of node names')
+    params: dict[str, Any] = {}
+    for key in ('/**', node_name, '/' + node_name.lstrip('/')):
+        section = doc.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, Mapping) or not isinstance(
+                section.get('ros__parameters'), Mapping):
+            raise ConfigError(f'parameter file {path}: {key} has no ros__parameters mapping')
+        params.update(_flatten(section['ros__parameters']))
+    return params

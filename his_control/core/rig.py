@@ -1,0 +1,328 @@
+"""The simulated rig (DESIGN.md section 3): roll path, HIS actuator, circuits, LVDTs, drops.
+
+Linear part, stepped exactly (zero-order hold over one physics step, matrix exponential):
+
+    x_p' = A_p x_p + B_p w,        phi = C_p x_p + D_p w     (the configured plant, SI)
+    w    = d - g x_a                                          (net roll moment, N·m)
+    w_m' = (sat(u) - w_m) / tau                               (motor speed loop, rad/s)
+    x_a' = (lead / 2 pi) w_m                                  (ball screw, m)
+
+``d`` is the roll actuator's moment (the disturbance), ``g x_a`` the anti-roll moment of the
+HIS actuator: a positive piston travel opposes a positive roll. The travel limits are end
+stops: the piston is clamped and the motor stalls against them.
+Circuit pressures: ``p1,2 = p0 +/- dp/2`` with ``dp = k_roll phi + g x_a / c_m``: the passive
+HIS resists roll with a pressure difference, and the actuator adds its own.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from his_control.core.errors import ConfigError, SampleError
+from his_control.core.lti import (FloatArray, StateSpace, TransferFunction, observability_form,
+                                  step_peak, zoh)
+from his_control.core.lvdt import (LvdtFaultParams, LvdtSensorSim, LvdtSimParams,
+                                   displacements)
+from his_control.core.params import Params, nested, param
+
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class ActuatorParams(Params):
+    """The HIS actuator chain. Interpretation: the paper gives no values (DESIGN.md 3)."""
+
+    speed_time_constant_s: float = param(0.01, 'motor speed loop, first-order time constant',
+                                         lo=1e-4, hi=1.0)
+    max_speed_rad_s: float = param(314.0, 'motor speed limit (314 rad/s = 3000 rpm)',
+                                   lo=0.0, lo_open=True, hi=5000.0)
+    lead_m_per_rev: float = param(0.005, 'ball-screw lead: piston travel per motor turn',
+                                  lo=0.0, lo_open=True, hi=0.1)
+    travel_limit_m: float = param(0.04, 'piston end stops, either side of centre',
+                                  lo=0.0, lo_open=True, hi=1.0)
+    moment_gain_nm_per_m: float = param(1630.0, 'anti-roll moment per metre of piston travel',
+                                        lo=0.0, lo_open=True, hi=1e7)
+    command_timeout_s: float = param(0.1, 'a speed command older than this is stale: the '
+                                     'motor is commanded to stop', lo=1e-3, hi=10.0)
+
+
+@dataclass(frozen=True)
+class CircuitParams(Params):
+    """HIS circuit pressures P1, P2 (interpretation: plausible bench values)."""
+
+    precharge_pa: float = param(2.0e5, 'static pressure of both circuits', lo=0.0, hi=5e7)
+    roll_pressure_pa_per_rad: float = param(5.9e5, 'passive pressure difference per rad '
+                                            'of roll', lo=0.0, hi=1e9)
+    moment_per_pressure_m3: float = param(8.0e-4, 'anti-roll moment per Pa of pressure '
+                                          'difference (area x arm)', lo=1e-9, lo_open=True,
+                                          hi=10.0)
+
+
+DROP_MODES = ('step', 'release')
+
+
+@dataclass(frozen=True)
+class DropParams(Params):
+    """The drop test: a step of roll moment, or release from a held roll angle."""
+
+    mode: str = param('step', 'step: sudden roll moment; release: let go from an angle',
+                      choices=DROP_MODES)
+    target_peak_deg: float = param(4.56, 'step mode: size the moment so the passive rig '
+                                   'peaks at this roll angle', lo=0.0, lo_open=True, hi=45.0)
+    moment_nm: float = param(0.0, 'step mode: moment to apply; 0 sizes it from '
+                             'target_peak_deg', lo=-1e6, hi=1e6)
+    release_angle_deg: float = param(4.56, 'release mode: roll angle held before release',
+                                     lo=-45.0, hi=45.0)
+
+
+@dataclass(frozen=True)
+class SimRigParams(Params):
+    """Everything the simulated rig is configured by (node ``sim_rig``)."""
+
+    model_file: str = param('models/paper_t0.yaml', 'plant model file (relative paths are '
+                            'looked up in the package config folder)')
+    physics_rate_hz: float = param(1000.0, 'physics step rate', lo=10.0, hi=100000.0)
+    publish_rate_hz: float = param(200.0, 'rate of LVDT samples and every other output',
+                                   lo=1.0, hi=10000.0)
+    real_time_factor: float = param(1.0, 'sim seconds per wall second (needs publish_clock '
+                                    'when not 1)', lo=0.01, hi=1000.0)
+    publish_clock: bool = param(False, 'publish /clock from sim time (for use_sim_time '
+                                'nodes and faster than real time)')
+    disturbance_timeout_s: float = param(0.5, 'a disturbance moment older than this is '
+                                         'dropped to zero', lo=1e-3, hi=100.0)
+    actuator: ActuatorParams = nested(ActuatorParams)
+    circuit: CircuitParams = nested(CircuitParams)
+    lvdt: LvdtSimParams = nested(LvdtSimParams)
+    fault_left: LvdtFaultParams = nested(LvdtFaultParams)
+    fault_right: LvdtFaultParams = nested(LvdtFaultParams)
+    drop: DropParams = nested(DropParams)
+
+    def check(self) -> None:
+        ratio = self.physics_rate_hz / self.publish_rate_hz
+        if ratio < 1.0 or abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(f'physics_rate_hz={self.physics_rate_hz} must be a whole '
+                              f'multiple of publish_rate_hz={self.publish_rate_hz}')
+        if self.real_time_factor != 1.0 and not self.publish_clock:
+            raise ConfigError(f'real_time_factor={self.real_time_factor}: running off real '
+                              'time needs publish_clock: true')
+
+    @property
+    def steps_per_publish(self) -> int:
+        """Physics steps between two published samples."""
+        return int(round(self.physics_rate_hz / self.publish_rate_hz))
+
+
+class CommandGate:
+    """Holds the last good command; refuses non-finite or stale ones; times out to zero."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_ns = int(timeout_s * NS)
+        self.value = 0.0
+        self.stamp_ns: int | None = None
+        self.rejected = 0
+        self.timed_out = False
+
+    def offer(self, value: float, stamp_ns: int, now_ns: int) -> None:
+        """Accept ``value`` stamped ``stamp_ns`` at ``now_ns``, or raise SampleError."""
+        if not math.isfinite(value):
+            self.rejected += 1
+            raise SampleError(f'non-finite value {value}')
+        if stamp_ns <= 0:
+            self.rejected += 1
+            raise SampleError('unstamped (stamp 0)')
+        if now_ns - stamp_ns > self.timeout_ns:
+            self.rejected += 1
+            raise SampleError(f'stale: {(now_ns - stamp_ns) / 1e9:.3f} s old')
+        if self.stamp_ns is not None and stamp_ns < self.stamp_ns:
+            self.rejected += 1
+            raise SampleError('older than the command in force')
+        self.value = value
+        self.stamp_ns = stamp_ns
+
+    def current(self, now_ns: int) -> float:
+        """The command in force at ``now_ns``: zero once the last one is older than timeout."""
+        if self.stamp_ns is None or now_ns - self.stamp_ns > self.timeout_ns:
+            self.timed_out = self.stamp_ns is not None
+            return 0.0
+        self.timed_out = False
+        return self.value
+
+    def clear(self) -> None:
+        """Forget the command in force (reset)."""
+        self.value = 0.0
+        self.stamp_ns = None
+        self.timed_out = False
+
+
+@dataclass(frozen=True)
+class RigOutputs:
+    """One published sample of the rig (SI units). LVDT voltage None: the sensor dropped out."""
+
+    t_ns: int
+    roll_rad: float
+    roll_rate_rad_s: float
+    piston_m: float
+    piston_speed_m_s: float
+    motor_angle_rad: float
+    motor_speed_rad_s: float
+    motor_command_rad_s: float
+    his_moment_nm: float
+    disturbance_nm: float
+    p1_pa: float
+    p2_pa: float
+    z_left_m: float
+    z_right_m: float
+    lvdt_left_v: float | None
+    lvdt_right_v: float | None
+
+
+def rig_state_space(plant_si: TransferFunction, act: ActuatorParams) -> StateSpace:
+    """The linear rig: states [x_p (n), motor speed, piston], inputs [d, u], output roll."""
+    p = observability_form(plant_si)
+    n = p.n_states
+    g = act.moment_gain_nm_per_m
+    A = np.zeros((n + 2, n + 2))
+    B = np.zeros((n + 2, 2))
+    A[:n, :n] = p.A
+    A[:n, n + 1] = -g * p.B[:, 0]
+    B[:n, 0] = p.B[:, 0]
+    A[n, n] = -1.0 / act.speed_time_constant_s
+    B[n, 1] = 1.0 / act.speed_time_constant_s
+    A[n + 1, n] = act.lead_m_per_rev / (2.0 * math.pi)
+    C = np.zeros((1, n + 2))
+    C[0, :n] = p.C[0]
+    C[0, n + 1] = -g * p.D[0, 0]
+    D = np.array([[p.D[0, 0], 0.0]])
+    return StateSpace(A, B, C, D)
+
+
+def drop_moment_for_peak(plant_si: TransferFunction, target_peak_rad: float) -> float:
+    """Step moment (N·m) after which the passive rig (actuator held) peaks at the target."""
+    peak, _ = step_peak(plant_si)
+    return target_peak_rad / peak
+
+
+class RigSimulator:
+    """The whole rig, stepped at ``physics_rate_hz``; time is kept in integer nanoseconds."""
+
+    def __init__(self, params: SimRigParams, plant_si: TransferFunction) -> None:
+        if not plant_si.is_stable():
+            raise ConfigError('the plant model is unstable: poles '
+                              f'{np.round(plant_si.poles(), 4).tolist()}')
+        self.params = params
+        self.plant_si = plant_si
+        self.dt_ns = int(round(NS / params.physics_rate_hz))
+        self.ss = rig_state_space(plant_si, params.actuator)
+        self._n = self.ss.n_states - 2
+        self._phi, self._gam = zoh(self.ss.A, self.ss.B, self.dt_ns / NS)
+        plant_ss = observability_form(plant_si)
+        # Roll rate = C_p (A_p x_p + B_p w): exact for strictly proper plants.
+        self._rate_row = (plant_ss.C @ plant_ss.A)[0]
+        self._rate_d = float((plant_ss.C @ plant_ss.B)[0, 0])
+        self.command_gate = CommandGate(params.actuator.command_timeout_s)
+        self.disturbance_gate = CommandGate(params.disturbance_timeout_s)
+        self.drop_moment_nm = self.resolve_drop_moment(params.drop)
+        self.reset()
+
+    def resolve_drop_moment(self, drop: DropParams) -> float:
+        """The step moment (N·m) for ``drop``: as given, or sized from target_peak_deg."""
+        if drop.moment_nm != 0.0:
+            return drop.moment_nm
+        return drop_moment_for_peak(self.plant_si, math.radians(drop.target_peak_deg))
+
+    def reset(self) -> None:
+        """Everything at rest, actuator centred, no drop, no command; time goes on."""
+        self.x = np.zeros(self.ss.n_states)
+        if not hasattr(self, 't_ns'):
+            self.t_ns = 0
+        self.scenario_moment_nm = 0.0
+        self.drop_start_ns: int | None = None
+        self.command_gate.clear()
+        self.disturbance_gate.clear()
+        rng = np.random.default_rng(self.params.lvdt.seed)
+        self.lvdt_left = LvdtSensorSim(self.params.lvdt, rng)
+        self.lvdt_right = LvdtSensorSim(self.params.lvdt, rng)
+        self.lvdt_left.set_fault(self.params.fault_left)
+        self.lvdt_right.set_fault(self.params.fault_right)
+        self._u = 0.0
+        self._d = 0.0
+
+    def set_faults(self, left: LvdtFaultParams, right: LvdtFaultParams) -> None:
+        """Change the injected LVDT faults."""
+        self.lvdt_left.set_fault(left)
+        self.lvdt_right.set_fault(right)
+
+    def start_drop(self, mode: str | None = None) -> float:
+        """Start a drop test now; returns the moment (step) or angle (release, rad) used."""
+        mode = mode or self.params.drop.mode
+        self.drop_start_ns = self.t_ns
+        if mode == 'step':
+            self.scenario_moment_nm = self.drop_moment_nm
+            return self.drop_moment_nm
+        if mode == 'release':
+            angle = math.radians(self.params.drop.release_angle_deg)
+            self.scenario_moment_nm = 0.0
+            self.x[:self._n] = 0.0
+            self.x[0] = angle
+            return angle
+        raise ConfigError(f'drop mode {mode!r}: must be one of {", ".join(DROP_MODES)}')
+
+    def offer_command(self, speed_rad_s: float, stamp_ns: int) -> None:
+        """A motor speed command; SampleError (and ignored) when non-finite or stale."""
+        self.command_gate.offer(speed_rad_s, stamp_ns, self.t_ns)
+
+    def offer_disturbance(self, moment_nm: float, stamp_ns: int) -> None:
+        """A roll actuator moment; SampleError (and ignored) when non-finite or stale."""
+        self.disturbance_gate.offer(moment_nm, stamp_ns, self.t_ns)
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` physics steps with the commands in force."""
+        act = self.params.actuator
+        lim = act.travel_limit_m
+        k_m = self._n
+        k_a = self._n + 1
+        for _ in range(n_steps):
+            u = self.command_gate.current(self.t_ns)
+            u = min(max(u, -act.max_speed_rad_s), act.max_speed_rad_s)
+            d = self.disturbance_gate.current(self.t_ns) + self.scenario_moment_nm
+            self._u, self._d = u, d
+            self.x = self._phi @ self.x + self._gam @ np.array([d, u])
+            xa = self.x[k_a]
+            if xa > lim or xa < -lim:
+                self.x[k_a] = lim if xa > 0 else -lim
+                if self.x[k_m] * xa > 0.0:
+                    self.x[k_m] = 0.0
+            self.t_ns += self.dt_ns
+
+    def roll_rad(self) -> float:
+        """True roll angle now (rad)."""
+        w = self._d - self.params.actuator.moment_gain_nm_per_m * self.x[self._n + 1]
+        return float(self.ss.C[0, :self._n] @ self.x[:self._n] + self.ss.D[0, 0] * w)
+
+    def outputs(self) -> RigOutputs:
+        """Sample every output now (draws LVDT noise: call once per published sample)."""
+        act = self.params.actuator
+        circ = self.params.circuit
+        n = self._n
+        xa = float(self.x[n + 1])
+        wm = float(self.x[n])
+        his = act.moment_gain_nm_per_m * xa
+        w = self._d - his
+        roll = self.roll_rad()
+        rate = float(self._rate_row @ self.x[:n] + self._rate_d * w)
+        dp = circ.roll_pressure_pa_per_rad * roll + his / circ.moment_per_pressure_m3
+        zl, zr = displacements(roll, self.params.lvdt.lever_arm_m)
+        lead = act.lead_m_per_rev / (2.0 * math.pi)
+        return RigOutputs(
+            t_ns=self.t_ns, roll_rad=roll, roll_rate_rad_s=rate, piston_m=xa,
+            piston_speed_m_s=lead * wm, motor_angle_rad=xa / lead, motor_speed_rad_s=wm,
+            motor_command_rad_s=self._u, his_moment_nm=his, disturbance_nm=self._d,
+            p1_pa=circ.precharge_pa + 0.5 * dp, p2_pa=circ.precharge_pa - 0.5 * dp,
+            z_left_m=zl, z_right_m=zr,
+            lvdt_left_v=self.lvdt_left.sample(zl), lvdt_right_v=self.lvdt_right.sample(zr))
+
+    def plant_states(self) -> FloatArray:
+        """The plant's states (observability form, SI), a copy."""
+        return self.x[:self._n].copy()

@@ -1,0 +1,62 @@
+"""Message conversion shared by the nodes (stamps, joint states, diagnostics, QoS)."""
+from __future__ import annotations
+
+from typing import Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import JointState
+
+NS = 1_000_000_000
+
+#: LVDT samples: newest matters, a lost one is replaced by the next (sensor-data QoS).
+SENSOR_QOS = qos_profile_sensor_data
+#: Commands, states, estimates: reliable, a short queue.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: /clock as rclpy's time source subscribes to it.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def ns_to_stamp(t_ns: int) -> Time:
+    """Integer nanoseconds -> builtin_interfaces/Time."""
+    return Time(sec=int(t_ns // NS), nanosec=int(t_ns % NS))
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def joint_state(t_ns: int, names: Sequence[str], position: Sequence[float],
+                velocity: Sequence[float], effort: Sequence[float]) -> JointState:
+    """A stamped JointState with the given joints."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(t_ns)
+    msg.name = list(names)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def joint_velocity(msg: JointState, joint: str) -> float:
+    """The velocity of ``joint`` in ``msg`` (the only entry if names are empty); KeyError."""
+    if msg.name:
+        index = list(msg.name).index(joint)
+    elif len(msg.velocity) == 1:
+        index = 0
+    else:
+        raise KeyError(joint)
+    return float(msg.velocity[index])
+
+
+def diag_status(name: str, hardware_id: str, level: bytes, message: str,
+                values: dict[str, object]) -> DiagnosticStatus:
+    """A DiagnosticStatus with key/value pairs rendered as text."""
+    return DiagnosticStatus(level=level, name=name, hardware_id=hardware_id, message=message,
+                            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])

@@ -1,0 +1,87 @@
+"""Declare a parameter dataclass as ROS parameters (descriptors, ranges) and keep it current.
+
+:class:`ParamBinding` declares every field of a :class:`his_control.core.params.Params`
+subclass on a node, builds the object from the values the node was started with (YAML, launch
+overrides), and revalidates every change at run time: an invalid change is refused with the
+reason (``ros2 param set`` prints it) and nothing changes.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Any, Callable, Generic, TypeVar
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from his_control.core.errors import ConfigError
+from his_control.core.params import Params, flat_fields, from_flat, to_flat
+
+P = TypeVar('P', bound=Params)
+
+_BIG = sys.float_info.max
+
+
+def _descriptor(name: str, f: dataclasses.Field[Any], value: Any,
+                read_only: bool) -> ParameterDescriptor:
+    meta = f.metadata
+    desc = ParameterDescriptor(name=name, description=meta.get('description', ''),
+                               read_only=read_only or bool(meta.get('read_only')))
+    if isinstance(value, bool):
+        desc.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(value, float):
+        desc.type = ParameterType.PARAMETER_DOUBLE
+        lo, hi = meta.get('lo'), meta.get('hi')
+        if lo is not None or hi is not None:
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(lo) if lo is not None else -_BIG,
+                to_value=float(hi) if hi is not None else _BIG, step=0.0)]
+    elif isinstance(value, int):
+        desc.type = ParameterType.PARAMETER_INTEGER
+        lo, hi = meta.get('lo'), meta.get('hi')
+        if lo is not None and hi is not None:
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+    elif isinstance(value, str):
+        desc.type = ParameterType.PARAMETER_STRING
+        if meta.get('choices'):
+            desc.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
+    elif isinstance(value, list):
+        desc.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+    return desc
+
+
+class ParamBinding(Generic[P]):
+    """The node's parameters as one validated, immutable object, swapped on valid changes."""
+
+    def __init__(self, node: Node, cls: type[P], prefix: str = '',
+                 read_only: tuple[str, ...] = (),
+                 on_change: Callable[[P, P], None] | None = None) -> None:
+        self._node = node
+        self._cls = cls
+        self._prefix = prefix
+        self._on_change = on_change
+        defaults = to_flat(cls(), prefix)
+        fields = flat_fields(cls, prefix)
+        for name, default in defaults.items():
+            node.declare_parameter(name, default,
+                                   _descriptor(name, fields[name], default,
+                                               name[len(prefix):] in read_only))
+        values = {name: node.get_parameter(name).value for name in defaults}
+        self.value: P = from_flat(cls, values, prefix)
+        self._names = set(defaults)
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params if p.name in self._names}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            candidate = from_flat(self._cls, changes, self._prefix, base=self.value)
+            if self._on_change is not None:
+                self._on_change(self.value, candidate)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.value = candidate
+        return SetParametersResult(successful=True)

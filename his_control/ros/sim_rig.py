@@ -1,0 +1,229 @@
+"""``sim_rig``: the simulated HIS half-car rig, standing in for the hardware.
+
+Subscribes ``actuator/speed_cmd`` (JointState, his_motor velocity, rad/s) and
+``disturbance/roll_moment`` (WrenchStamped, torque.x, N·m). Publishes the raw LVDT voltages,
+the actuator state, circuit pressures, ground truth under ``sim/``, ``/diagnostics`` and, when
+``publish_clock`` is set, ``/clock`` from its own sim time. Services ``~/drop_test`` and
+``~/reset`` (std_srvs/Trigger). The physics is :class:`his_control.core.rig.RigSimulator`.
+"""
+from __future__ import annotations
+
+import math
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import FluidPressure, JointState
+from std_srvs.srv import Trigger
+
+from his_control.core.errors import ConfigError, HisControlError, SampleError
+from his_control.core.model_io import load_model
+from his_control.core.params import to_flat
+from his_control.core.rig import NS, RigOutputs, RigSimulator, SimRigParams
+from his_control.resources import config_path
+from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, diag_status, joint_state,
+                                  joint_velocity, ns_to_stamp, stamp_to_ns)
+from his_control.ros.params import ParamBinding
+
+#: Parameters that may change while running; the rest need a restart.
+_LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')
+#: At most this many samples are published to catch up in one timer tick (wall mode).
+_MAX_CATCH_UP = 10
+
+
+class SimRigNode(Node):
+    """Steps the rig on a timer and converts between messages and the core simulator."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__('sim_rig', **kwargs)
+        self.binding = ParamBinding(self, SimRigParams, on_change=self._check_change)
+        p = self.binding.value
+        if p.publish_clock and self.get_parameter('use_sim_time').value:
+            raise ConfigError('publish_clock: the rig is the clock source; do not set '
+                              'use_sim_time on sim_rig')
+        model_path = config_path(p.model_file)
+        self.rig = RigSimulator(p, load_model(model_path).si())
+        self.rig.t_ns = NS if p.publish_clock else self.get_clock().now().nanoseconds
+        self.get_logger().info(
+            f'plant {model_path}: poles '
+            f'{", ".join(f"{z:.3f}" for z in self.rig.plant_si.poles())} rad/s; drop moment {self.rig.drop_moment_nm:.2f} N*m; '
+            f'{"sim time x" + str(p.real_time_factor) if p.publish_clock else "real time"}')
+
+        self.pub_left = self.create_publisher(Vector3Stamped, 'lvdt/left/raw', SENSOR_QOS)
+        self.pub_right = self.create_publisher(Vector3Stamped, 'lvdt/right/raw', SENSOR_QOS)
+        self.pub_actuator = self.create_publisher(JointState, 'actuator/state', STATE_QOS)
+        self.pub_p1 = self.create_publisher(FluidPressure, 'his/pressure/p1', STATE_QOS)
+        self.pub_p2 = self.create_publisher(FluidPressure, 'his/pressure/p2', STATE_QOS)
+        self.pub_truth = self.create_publisher(JointState, 'sim/truth', STATE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
+        self.pub_clock = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+                          if p.publish_clock else None)
+        self.create_subscription(JointState, 'actuator/speed_cmd', self._on_command, STATE_QOS)
+        self.create_subscription(WrenchStamped, 'disturbance/roll_moment',
+                                 self._on_disturbance, STATE_QOS)
+        self.create_service(Trigger, '~/drop_test', self._on_drop_test)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+
+        self._publish_ns = p.steps_per_publish * self.rig.dt_ns
+        self._overruns = 0
+        self._published = 0
+        self._last_error = ''
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wall_start = self._wall.now().nanoseconds
+        self._sim_start = self.rig.t_ns
+        if p.publish_clock:
+            per_tick = max(1, math.ceil(p.publish_rate_hz * p.real_time_factor / 1000.0))
+            self._per_tick = per_tick
+            period = per_tick / (p.publish_rate_hz * p.real_time_factor)
+        else:
+            self._per_tick = 1
+            period = 1.0 / p.publish_rate_hz
+        self.create_timer(period, self._on_tick, clock=self._wall)
+        self.create_timer(1.0, self._on_diagnostics, clock=self._wall)
+
+    # --- parameters -----------------------------------------------------------------------
+    def _check_change(self, old: SimRigParams, new: SimRigParams) -> None:
+        before, after = to_flat(old), to_flat(new)
+        frozen = [k for k in after if after[k] != before[k] and not k.startswith(_LIVE_PREFIXES)]
+        if frozen:
+            raise ConfigError(f'{", ".join(frozen)} take effect only at start: restart sim_rig')
+        self.rig.set_faults(new.fault_left, new.fault_right)
+        self.rig.params = new
+        self.rig.drop_moment_nm = self.rig.resolve_drop_moment(new.drop)
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            self.rig.offer_command(joint_velocity(msg, 'his_motor'),
+                                   stamp_to_ns(msg.header.stamp))
+        except (SampleError, KeyError, IndexError) as exc:
+            self._refuse('speed command', exc)
+
+    def _on_disturbance(self, msg: WrenchStamped) -> None:
+        try:
+            self.rig.offer_disturbance(float(msg.wrench.torque.x), stamp_to_ns(msg.header.stamp))
+        except SampleError as exc:
+            self._refuse('roll moment', exc)
+
+    def _refuse(self, what: str, exc: Exception) -> None:
+        self._last_error = f'{what} ignored: {exc}'
+        self.get_logger().warning(self._last_error, throttle_duration_sec=1.0)
+
+    def _on_drop_test(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        mode = self.binding.value.drop.mode
+        try:
+            value = self.rig.start_drop(mode)
+        except HisControlError as exc:
+            res.success, res.message = False, str(exc)
+            return res
+        res.success = True
+        res.message = (f'step drop: {value:.3f} N*m from t={self.rig.t_ns / 1e9:.3f} s'
+                       if mode == 'step' else
+                       f'release from {math.degrees(value):.3f} deg at t={self.rig.t_ns / 1e9:.3f} s')
+        self.get_logger().info(res.message)
+        return res
+
+    def _on_reset(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.rig.reset()
+        res.success, res.message = True, f'rig reset at t={self.rig.t_ns / 1e9:.3f} s'
+        return res
+
+    # --- stepping and outputs -------------------------------------------------------------
+    def _on_tick(self) -> None:
+        p = self.binding.value
+        steps = p.steps_per_publish
+        if p.publish_clock:
+            for _ in range(self._per_tick):
+                self.rig.step(steps)
+                self._publish(self.rig.outputs())
+            return
+        behind = (self._wall.now().nanoseconds - self._wall_start) - \
+            (self.rig.t_ns - self._sim_start)
+        due = int(behind // self._publish_ns)
+        if due > _MAX_CATCH_UP:
+            self._overruns += due - _MAX_CATCH_UP
+            self.rig.step(steps * (due - _MAX_CATCH_UP))
+            due = _MAX_CATCH_UP
+        for _ in range(due):
+            self.rig.step(steps)
+            self._publish(self.rig.outputs())
+
+    def _publish(self, out: RigOutputs) -> None:
+        stamp = ns_to_stamp(out.t_ns)
+        if self.pub_clock is not None:
+            self.pub_clock.publish(ClockMsg(clock=stamp))
+        for pub, volts, frame in ((self.pub_left, out.lvdt_left_v, 'lvdt_left'),
+                                  (self.pub_right, out.lvdt_right_v, 'lvdt_right')):
+            if volts is None:
+                continue  # the sensor dropped out: no sample at all
+            msg = Vector3Stamped()
+            msg.header.stamp = stamp
+            msg.header.frame_id = frame
+            msg.vector.x = volts
+            pub.publish(msg)
+        self.pub_actuator.publish(joint_state(
+            out.t_ns, ['his_motor', 'his_piston'], [out.motor_angle_rad, out.piston_m],
+            [out.motor_speed_rad_s, out.piston_speed_m_s], [0.0, out.his_moment_nm]))
+        for pub, pa, frame in ((self.pub_p1, out.p1_pa, 'his_circuit_p1'),
+                               (self.pub_p2, out.p2_pa, 'his_circuit_p2')):
+            msg = FluidPressure(fluid_pressure=pa, variance=0.0)
+            msg.header.stamp = stamp
+            msg.header.frame_id = frame
+            pub.publish(msg)
+        self.pub_truth.publish(joint_state(
+            out.t_ns, ['roll', 'his_piston', 'his_motor', 'roll_actuator', 'lvdt_left',
+                       'lvdt_right'],
+            [out.roll_rad, out.piston_m, out.motor_angle_rad, 0.0, out.z_left_m, out.z_right_m],
+            [out.roll_rate_rad_s, out.piston_speed_m_s, out.motor_speed_rad_s, 0.0, 0.0, 0.0],
+            [out.disturbance_nm - out.his_moment_nm, out.his_moment_nm,
+             out.motor_command_rad_s, out.disturbance_nm, 0.0, 0.0]))
+        self._published += 1
+
+    def _on_diagnostics(self) -> None:
+        p = self.binding.value
+        wall_s = (self._wall.now().nanoseconds - self._wall_start) / 1e9
+        sim_s = (self.rig.t_ns - self._sim_start) / 1e9
+        gate = self.rig.command_gate
+        level = DiagnosticStatus.OK
+        message = 'running'
+        if gate.timed_out:
+            level, message = DiagnosticStatus.WARN, 'speed command timed out: motor stopped'
+        if self._last_error:
+            level, message = DiagnosticStatus.WARN, self._last_error
+            self._last_error = ''
+        arr = DiagnosticArray()
+        arr.header.stamp = ns_to_stamp(self.rig.t_ns)
+        arr.status.append(diag_status('sim_rig: rig', 'sim_rig', level, message, {
+            'sim_time_s': f'{self.rig.t_ns / 1e9:.3f}',
+            'real_time_factor': f'{sim_s / wall_s:.3f}' if wall_s > 0 else 'n/a',
+            'samples_published': self._published,
+            'overruns': self._overruns,
+            'commands_rejected': gate.rejected,
+            'command_timed_out': gate.timed_out,
+            'disturbances_rejected': self.rig.disturbance_gate.rejected,
+            'fault_left': p.fault_left.mode,
+            'fault_right': p.fault_right.mode,
+        }))
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run ``sim_rig`` until Ctrl-C or shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimRigNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HisControlError as exc:
+        print(f'sim_rig: {exc}', flush=True)
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,36 @@
+"""Install his_control as an ament_python package (colcon) or into a plain virtual env (pip)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'his_control'
+
+# One console script per node, named as the node; then the offline tools.
+NODES = {
+    'sim_rig': 'his_control.ros.sim_rig:main',
+}
+TOOLS = {
+    'his_experiment': 'his_control.ros.experiment:main',
+}
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config/models', glob('config/models/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='his_control developers',
+    maintainer_email='his-control@example.com',
+    description='Active HIS half-car rig: simulation, estimation, LQR, identification, recording.',
+    license='Apache-2.0',
+    python_requires='>=3.11',
+    entry_points={
+        'console_scripts': [f'{name} = {target}' for name, target in {**NODES, **TOOLS}.items()],
+    },
+)
