@@ -8,6 +8,8 @@ PACKAGE = 'his_control'
 # One console script per node, named as the node; then the offline tools.
 NODES = {
     'sim_rig': 'his_control.ros.sim_rig:main',
+    'lvdt_driver': 'his_control.ros.lvdt_driver:main',
+    'roll_estimator': 'his_control.ros.roll_estimator:main',
 }
 TOOLS = {
     'his_experiment': 'his_control.ros.experiment:main',

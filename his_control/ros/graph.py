@@ -1,0 +1,142 @@
+"""Start node executables as separate processes, as a launch file would, and stop them cleanly.
+
+There is no ``ros2 launch`` from PyPI; this is the small piece of it the project needs: each
+node is its own process (the console script of the same name), with its parameter file, extra
+``--ros-args``, one ``ROS_DOMAIN_ID`` for the whole graph, and logs to files. Stopping sends
+SIGINT (the nodes' clean shutdown), then SIGTERM, then SIGKILL after timeouts.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Mapping, Sequence
+
+
+@dataclass
+class NodeProcess:
+    """One running node process and where its output goes."""
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    log_file: IO[bytes] = field(repr=False)
+
+    def alive(self) -> bool:
+        """True while the process runs."""
+        return self.popen.poll() is None
+
+    def log_tail(self, lines: int = 20) -> str:
+        """The last lines the node printed."""
+        self.log_file.flush()
+        try:
+            text = self.log_path.read_text(errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join(text.splitlines()[-lines:])
+
+
+def executable(name: str) -> str:
+    """Path of a console script: beside this interpreter first (a venv), then on PATH."""
+    here = Path(sys.executable).parent / name
+    if here.exists():
+        return str(here)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f'executable {name} not found beside {sys.executable} '
+                                'nor on PATH: is his_control installed?')
+    return found
+
+
+class Graph:
+    """A set of node processes sharing one domain; a context manager that stops them all."""
+
+    def __init__(self, domain_id: int, log_dir: str | os.PathLike[str],
+                 env: Mapping[str, str] | None = None) -> None:
+        self.domain_id = domain_id
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = dict(os.environ if env is None else env)
+        self.env['ROS_DOMAIN_ID'] = str(domain_id)
+        self.env.setdefault('PYTHONUNBUFFERED', '1')
+        self.env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+        self.nodes: list[NodeProcess] = []
+
+    def start(self, exe: str, name: str | None = None,
+              params_files: Sequence[str | os.PathLike[str]] = (),
+              params: Mapping[str, object] | None = None,
+              remaps: Mapping[str, str] | None = None,
+              namespace: str | None = None) -> NodeProcess:
+        """Start ``exe`` with ``--ros-args``; ``name`` renames the node (``-r __node:=``)."""
+        cmd = [executable(exe), '--ros-args']
+        node_name = name or exe
+        if name:
+            cmd += ['-r', f'__node:={name}']
+        if namespace:
+            cmd += ['-r', f'__ns:={namespace}']
+        for pf in params_files:
+            cmd += ['--params-file', str(pf)]
+        for key, value in (params or {}).items():
+            cmd += ['-p', f'{key}:={_param_text(value)}']
+        for src, dst in (remaps or {}).items():
+            cmd += ['-r', f'{src}:={dst}']
+        log_path = self.log_dir / f'{node_name}.log'
+        log_file = open(log_path, 'wb')  # noqa: SIM115 (closed in stop())
+        popen = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, env=self.env,
+                                 start_new_session=True)
+        proc = NodeProcess(node_name, popen, log_path, log_file)
+        self.nodes.append(proc)
+        return proc
+
+    def check_alive(self) -> None:
+        """Raise RuntimeError naming any node that has exited, with the end of its log."""
+        for proc in self.nodes:
+            if not proc.alive():
+                raise RuntimeError(f'node {proc.name} exited with code {proc.popen.returncode}:'
+                                   f'\n{proc.log_tail()}')
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """SIGINT every node, then SIGTERM, then SIGKILL; close the logs."""
+        for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 2.0),
+                            (signal.SIGKILL, 2.0)):
+            live = [p for p in self.nodes if p.alive()]
+            if not live:
+                break
+            for proc in live:
+                try:
+                    os.killpg(proc.popen.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait_s
+            for proc in live:
+                try:
+                    proc.popen.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        for proc in self.nodes:
+            proc.log_file.close()
+
+    def __enter__(self) -> Graph:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _param_text(value: object) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value
+    return repr(value)
+
+
+def free_domain_id(seed: int | None = None) -> int:
+    """A ROS domain id in 1..100 derived from the process id (parallel runs do not meet)."""
+    base = os.getpid() if seed is None else seed
+    return 1 + base % 100

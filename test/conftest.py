@@ -1,0 +1,53 @@
+"""Shared test helpers: a fresh rclpy context per test on its own domain, spin_until."""
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from typing import Callable, Iterator
+
+import pytest
+
+_domains = itertools.count()
+
+
+def unique_domain_id() -> int:
+    """A domain id no other test of this run (nor, likely, a parallel run) uses."""
+    return 1 + (os.getpid() * 7 + next(_domains)) % 100
+
+
+@pytest.fixture
+def ros_context() -> Iterator[object]:
+    """An initialised rclpy Context on a private domain, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=unique_domain_id())
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def executor(ros_context: object) -> Iterator[object]:
+    """A single-threaded executor on the test's context."""
+    from rclpy.executors import SingleThreadedExecutor
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        for node in list(ex.get_nodes()):
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown()
+
+
+def spin_until(executor: object, predicate: Callable[[], bool], timeout_s: float) -> bool:
+    """Spin ``executor`` until ``predicate()`` holds or ``timeout_s`` passes; the result."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        executor.spin_once(timeout_sec=0.01)  # type: ignore[attr-defined]
+    return predicate()
