@@ -12,7 +12,7 @@ NODES = {
     'roll_estimator': 'his_control.ros.roll_estimator:main',
 }
 TOOLS = {
-    'his_experiment': 'his_control.ros.experiment:main',
+    'his_experiment': 'his_control.ros.experiment:entry',
 }
 
 setup(

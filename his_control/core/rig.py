@@ -207,7 +207,9 @@ def drop_moment_for_peak(plant_si: TransferFunction, target_peak_rad: float) -> 
 class RigSimulator:
     """The whole rig, stepped at ``physics_rate_hz``; time is kept in integer nanoseconds."""
 
-    def __init__(self, params: SimRigParams, plant_si: TransferFunction) -> None:
+    def __init__(self, params: SimRigParams, plant_si: TransferFunction,
+                 start_ns: int = NS) -> None:
+        """Build the rig at rest at time ``start_ns`` (> 0: a zero stamp means unstamped)."""
         if not plant_si.is_stable():
             raise ConfigError('the plant model is unstable: poles '
                               f'{np.round(plant_si.poles(), 4).tolist()}')
@@ -224,6 +226,7 @@ class RigSimulator:
         self.command_gate = CommandGate(params.actuator.command_timeout_s)
         self.disturbance_gate = CommandGate(params.disturbance_timeout_s)
         self.drop_moment_nm = self.resolve_drop_moment(params.drop)
+        self.t_ns = start_ns
         self.reset()
 
     def resolve_drop_moment(self, drop: DropParams) -> float:
@@ -235,8 +238,6 @@ class RigSimulator:
     def reset(self) -> None:
         """Everything at rest, actuator centred, no drop, no command; time goes on."""
         self.x = np.zeros(self.ss.n_states)
-        if not hasattr(self, 't_ns'):
-            self.t_ns = 0
         self.scenario_moment_nm = 0.0
         self.drop_start_ns: int | None = None
         self.command_gate.clear()

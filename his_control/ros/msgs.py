@@ -17,9 +17,9 @@ SENSOR_QOS = qos_profile_sensor_data
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-#: /clock as rclpy's time source subscribes to it.
+#: /clock: reliable publisher, so best-effort and reliable subscribers both match it.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.BEST_EFFORT)
+                       reliability=ReliabilityPolicy.RELIABLE)
 
 
 def ns_to_stamp(t_ns: int) -> Time:

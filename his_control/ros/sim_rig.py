@@ -46,8 +46,8 @@ class SimRigNode(Node):
             raise ConfigError('publish_clock: the rig is the clock source; do not set '
                               'use_sim_time on sim_rig')
         model_path = config_path(p.model_file)
-        self.rig = RigSimulator(p, load_model(model_path).si())
-        self.rig.t_ns = NS if p.publish_clock else self.get_clock().now().nanoseconds
+        start_ns = NS if p.publish_clock else self.get_clock().now().nanoseconds
+        self.rig = RigSimulator(p, load_model(model_path).si(), start_ns)
         self.get_logger().info(
             f'plant {model_path}: poles '
             f'{", ".join(f"{z:.3f}" for z in self.rig.plant_si.poles())} rad/s; drop moment {self.rig.drop_moment_nm:.2f} N*m; '
