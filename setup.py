@@ -10,9 +10,16 @@ NODES = {
     'sim_rig': 'his_control.ros.sim_rig:main',
     'lvdt_driver': 'his_control.ros.lvdt_driver:main',
     'roll_estimator': 'his_control.ros.roll_estimator:main',
+    'lqr_controller': 'his_control.ros.lqr_controller:main',
+    'fvi_sweep': 'his_control.ros.fvi_sweep:main',
+    'mcap_recorder': 'his_control.ros.mcap_recorder:main',
+    'bag_player': 'his_control.ros.bag_player:main',
 }
 TOOLS = {
     'his_experiment': 'his_control.ros.experiment:entry',
+    'his_lqr_design': 'his_control.analysis.lqr_design:main',
+    'his_fvi_analyze': 'his_control.analysis.fvi_report:main',
+    'his_drop_report': 'his_control.analysis.drop_report:main',
 }
 
 setup(
