@@ -45,13 +45,16 @@ def settling_time(t_s: FloatArray, y: FloatArray, final: float, reference: float
 
 def response_metrics(t_s: FloatArray, y: FloatArray, final: float | None = None,
                      initial: float | None = None, band_fraction: float = 0.02,
-                     tail_fraction: float = 0.1) -> ResponseMetrics:
+                     tail_fraction: float = 0.1,
+                     band_abs: float | None = None) -> ResponseMetrics:
     """Metrics of an event response that starts at ``t_s[0]``.
 
-    The settling band is ``band_fraction`` of the change |initial - final|: for a step from
-    rest that is the usual 2 % of the final value; for a release from an angle, 2 % of the
-    initial angle. ``final`` defaults to the mean of the last ``tail_fraction`` of the record,
-    ``initial`` to the first sample.
+    The settling band is ``band_fraction`` of the size of the event, the larger of the
+    change |initial - final| and the largest excursion max|y - final|: for a step from rest
+    that is the usual 2 % of the final value; for a release from an angle, 2 % of the initial
+    angle; for a controlled step that returns to zero, 2 % of its peak. ``band_abs`` gives the
+    band's half-width directly (the same band for runs that are compared). ``final`` defaults
+    to the mean of the last ``tail_fraction`` of the record, ``initial`` to the first sample.
     """
     t_s = np.asarray(t_s, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -66,9 +69,12 @@ def response_metrics(t_s: FloatArray, y: FloatArray, final: float | None = None,
         initial = float(y[0])
     k = int(np.argmax(np.abs(y)))
     t_rel = t_s - t_s[0]
-    ref = abs(initial - final)
-    if ref == 0.0:
-        ref = float(np.max(np.abs(y - final)))
-    settle = settling_time(t_rel, y, final, ref, band_fraction)
+    if band_abs is not None:
+        settle = settling_time(t_rel, y, final, band_abs, 1.0)
+        band_fraction = band_abs / max(abs(initial - final), float(np.max(np.abs(y - final))),
+                                       1e-300)
+    else:
+        ref = max(abs(initial - final), float(np.max(np.abs(y - final))))
+        settle = settling_time(t_rel, y, final, ref, band_fraction)
     return ResponseMetrics(float(abs(y[k])), float(t_rel[k]), float(final), settle,
                            band_fraction)

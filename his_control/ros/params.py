@@ -13,6 +13,7 @@ from typing import Any, Callable, Generic, TypeVar
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -64,11 +65,21 @@ class ParamBinding(Generic[P]):
         self._on_change = on_change
         defaults = to_flat(cls(), prefix)
         fields = flat_fields(cls, prefix)
+        values: dict[str, Any] = {}
         for name, default in defaults.items():
-            node.declare_parameter(name, default,
-                                   _descriptor(name, fields[name], default,
-                                               name[len(prefix):] in read_only))
-        values = {name: node.get_parameter(name).value for name in defaults}
+            desc = _descriptor(name, fields[name], default, name[len(prefix):] in read_only)
+            if isinstance(default, list):
+                # A list default may be empty, from which rclpy cannot infer the type:
+                # declare it typed, then give it the default unless the launch set it.
+                node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, desc)
+                try:
+                    values[name] = list(node.get_parameter(name).value)
+                except ParameterUninitializedException:
+                    node.set_parameters([Parameter(name, Parameter.Type.DOUBLE_ARRAY, default)])
+                    values[name] = list(default)
+            else:
+                node.declare_parameter(name, default, desc)
+                values[name] = node.get_parameter(name).value
         self.value: P = from_flat(cls, values, prefix)
         self._names = set(defaults)
         node.add_on_set_parameters_callback(self._on_set)

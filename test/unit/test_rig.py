@@ -183,3 +183,21 @@ def test_pressures_follow_roll_and_actuator(t0_si: TransferFunction) -> None:
     out = rig.outputs()
     dp = p.circuit.roll_pressure_pa_per_rad * out.roll_rad
     assert out.p1_pa - out.p2_pa == pytest.approx(dp)
+
+
+def test_settling_band_definitions() -> None:
+    from his_control.core.metrics import settling_time
+    t = np.linspace(0.0, 10.0, 10001)
+    decay = np.exp(-t)                       # |y - 0| <= 0.02 from t = ln 50 = 3.912 s
+    m = response_metrics(t, decay, final=0.0)
+    assert m.settling_time_s == pytest.approx(math.log(50.0), abs=2e-3)
+    # a controlled response that returns to zero: 2 % of its own peak, not of |0 - 0|
+    bump = 3.0 * t * np.exp(1.0 - t)         # peak 3 at t = 1
+    m = response_metrics(t, bump, final=0.0, initial=0.0)
+    assert m.peak == pytest.approx(3.0, rel=1e-6)
+    expected = t[np.flatnonzero(bump > 0.06)[-1] + 1]
+    assert m.settling_time_s == pytest.approx(float(expected))
+    # a common absolute band
+    m = response_metrics(t, decay, final=0.0, band_abs=0.1)
+    assert m.settling_time_s == pytest.approx(math.log(10.0), abs=2e-3)
+    assert settling_time(t, np.ones_like(t), 0.0, 1.0) is None   # never settles: None

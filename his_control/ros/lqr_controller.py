@@ -1,0 +1,242 @@
+"""``lqr_controller``: LQR motor-speed commands from the roll estimate (a managed node).
+
+Lifecycle: *unconfigured* -> configure (load the model, design the gains) -> *inactive*
+(publishes nothing) -> activate -> *active* (publishes ``actuator/speed_cmd``). Even when
+active it only drives the motor in ``mode: active``; ``passive`` commands zero (actuator held).
+With ``autostart: true`` it configures and activates itself (still in the configured mode).
+
+Subscribes ``roll/estimate`` (JointState: 'roll', 'estimate_valid', 'x1'..'xn') and
+``actuator/state`` (JointState 'his_piston' position, m). Publishes ``actuator/speed_cmd``
+(JointState 'his_motor' velocity, rad/s), stamped with the stamp of the estimate it was
+computed from (so the rig's staleness check sees the age of the information), and
+``/diagnostics``. Service ``~/set_active`` (std_srvs/SetBool) switches the mode. A preset or
+model change redesigns the gains and swaps them whole; a design that fails is refused.
+"""
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
+
+from his_control.core.controller import Command, LqrController, LqrControllerParams
+from his_control.core.errors import ConfigError, HisControlError, SampleError
+from his_control.core.lqr import design_lqr
+from his_control.core.model_io import load_model
+from his_control.resources import config_path
+from his_control.ros.msgs import STATE_QOS, diag_status, joint_state, ns_to_stamp, stamp_to_ns
+from his_control.ros.params import ParamBinding
+
+
+class LqrControllerNode(LifecycleNode):
+    """Converts messages, calls :class:`LqrController`, publishes the command it returns."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__('lqr_controller', **kwargs)
+        self.declare_parameter('autostart', False)
+        self.controller: LqrController | None = None
+        self.pub_cmd = None
+        self._model_text = ''
+        self._last_cmd = Command(0.0, 'stale')
+        self._state_index: dict[str, int] | None = None
+        self._estimate_names: tuple[str, ...] = ()
+        self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
+        self.create_timer(1.0, self._on_diagnostics)
+        if self.get_parameter('autostart').value:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        p = self.binding.value
+        try:
+            self.controller = self._build(p)
+        except HisControlError as exc:
+            self.get_logger().error(f'configure failed: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self.pub_cmd = self.create_lifecycle_publisher(JointState, 'actuator/speed_cmd',
+                                                       STATE_QOS)
+        self._subs = [
+            self.create_subscription(JointState, 'roll/estimate', self._on_estimate,
+                                     STATE_QOS),
+            self.create_subscription(JointState, 'actuator/state', self._on_actuator,
+                                     STATE_QOS)]
+        self._srv = self.create_service(SetBool, '~/set_active', self._on_set_active)
+        self._watchdog = self.create_timer(0.02, self._on_watchdog)
+        d = self.controller.design
+        self.get_logger().info(
+            f'designed {d.preset} LQR: K = {np.round(d.K, 3).tolist()} ({d.model.units} '
+            f'units, states {list(d.model.state_names)}); mode {p.mode}')
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().info(f'active: publishing commands (mode {self.binding.value.mode})')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._publish(Command(0.0, 'passive'), self.get_clock().now().nanoseconds)
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.pub_cmd is not None and self.pub_cmd.is_activated:
+            self._publish(Command(0.0, 'passive'), self.get_clock().now().nanoseconds)
+        self._teardown()
+        return super().on_shutdown(state)
+
+    def _teardown(self) -> None:
+        if self.pub_cmd is None:
+            return
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self.destroy_service(self._srv)
+        self.destroy_timer(self._watchdog)
+        self.destroy_lifecycle_publisher(self.pub_cmd)
+        self.pub_cmd = None
+        self.controller = None
+
+    # --- design and parameters ------------------------------------------------------------
+    def _build(self, p: LqrControllerParams) -> LqrController:
+        path = config_path(p.model_file)
+        model = load_model(path)
+        self._model_text = path.read_text()
+        return LqrController(p, design_lqr(model.si(), p.design))
+
+    def _redesign(self, old: LqrControllerParams, new: LqrControllerParams) -> None:
+        if self.controller is None:
+            return   # not configured: the new values are used at configure
+        if new.design != old.design or new.model_file != old.model_file:
+            model = load_model(config_path(new.model_file))
+            design = design_lqr(model.si(), new.design)     # ModelError refuses the change
+            if design.K_si.shape != self.controller.design.K_si.shape:
+                raise ConfigError('the new model has another order: reconfigure the node')
+            self.controller.swap(new, design)
+            self.get_logger().info(f'gains redesigned ({new.design.preset}): '
+                                   f'K = {np.round(design.K, 3).tolist()}')
+        else:
+            self.controller.swap(new, self.controller.design)
+        if new.mode != old.mode:
+            self.get_logger().info(f'mode {old.mode} -> {new.mode}')
+
+    def _on_set_active(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
+        mode = 'active' if req.data else 'passive'
+        result = self.set_parameters([Parameter('mode', value=mode)])[0]
+        res.success = result.successful
+        res.message = f'mode {mode}' if result.successful else result.reason
+        return res
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _on_actuator(self, msg: JointState) -> None:
+        if self.controller is None:
+            return
+        try:
+            index = list(msg.name).index('his_piston')
+            self.controller.offer_piston(float(msg.position[index]),
+                                         stamp_to_ns(msg.header.stamp))
+        except (ValueError, IndexError, SampleError) as exc:
+            self.get_logger().warning(f'actuator state ignored: {exc}',
+                                      throttle_duration_sec=1.0)
+
+    def _on_estimate(self, msg: JointState) -> None:
+        if self.controller is None:
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        names = tuple(msg.name)
+        if names != self._estimate_names:
+            self._estimate_names = names
+            self._state_index = _state_indices(names, self.controller.design.K_si.size - 2)
+        if self._state_index is None:
+            self.get_logger().warning(f'roll/estimate without the states the gains need: '
+                                      f'{list(names)}', throttle_duration_sec=5.0)
+            cmd = self.controller.on_estimate(stamp, False, np.zeros(0))
+        else:
+            idx = self._state_index
+            try:
+                valid = msg.position[idx['estimate_valid']] > 0.5
+                states = np.array([msg.position[i] for i in idx['states']])
+            except IndexError:
+                valid, states = False, np.zeros(0)
+            cmd = self.controller.on_estimate(stamp, bool(valid), states)
+        self._publish(cmd, stamp)
+
+    def _on_watchdog(self) -> None:
+        if self.controller is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        cmd = self.controller.watchdog(now)
+        if cmd is not None:
+            if self._last_cmd.status != 'stale':
+                self.get_logger().warning('estimate stale: motor commanded to stop')
+            self._publish(cmd, now)
+
+    def _publish(self, cmd: Command, stamp_ns: int) -> None:
+        self._last_cmd = cmd
+        if self.pub_cmd is None or not self.pub_cmd.is_activated:
+            return
+        self.pub_cmd.publish(joint_state(stamp_ns, ['his_motor'], [0.0], [cmd.speed_rad_s],
+                                         [0.0]))
+
+    def _on_diagnostics(self) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = ns_to_stamp(self.get_clock().now().nanoseconds)
+        c = self.controller
+        if c is None:
+            status = diag_status('lqr_controller', 'lqr_controller', DiagnosticStatus.OK,
+                                 'not configured', {})
+        else:
+            cmd = self._last_cmd
+            level = DiagnosticStatus.OK
+            message = f'{c.params.mode}: {cmd.status}'
+            if cmd.status in ('stale', 'invalid', 'no_actuator'):
+                level = DiagnosticStatus.WARN if c.params.mode == 'passive' else \
+                    DiagnosticStatus.ERROR
+                message = {'stale': 'estimate stale: motor stopped',
+                           'invalid': 'estimate flagged invalid: motor stopped',
+                           'no_actuator': 'no piston position: motor stopped'}[cmd.status]
+            values: dict[str, object] = {
+                'mode': c.params.mode, 'preset': c.design.preset,
+                'gains_design_units': np.round(c.design.K, 4).tolist(),
+                'gains_si': np.round(c.design.K_si, 4).tolist(),
+                'last_command_rad_s': f'{cmd.speed_rad_s:.3f}',
+                'roll_integral_rad_s': f'{c.integral:.5f}',
+                'lifecycle_active': bool(self.pub_cmd is not None and
+                                         self.pub_cmd.is_activated)}
+            values.update(c.count)
+            status = diag_status('lqr_controller', 'lqr_controller', level, message, values)
+        arr.status.append(status)
+        self.pub_diag.publish(arr)
+
+
+def _state_indices(names: tuple[str, ...], n: int) -> dict[str, object] | None:
+    """Where 'estimate_valid' and x1..xn sit in the estimate's joint names (None: missing)."""
+    try:
+        return {'estimate_valid': names.index('estimate_valid'),
+                'states': [names.index(f'x{i + 1}') for i in range(n)]}
+    except ValueError:
+        return None
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run ``lqr_controller`` until Ctrl-C or shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = LqrControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except HisControlError as exc:
+        print(f'lqr_controller: {exc}', flush=True)
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
