@@ -17,7 +17,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from his_control.core.errors import ConfigError
+from his_control.core.errors import HisControlError
 from his_control.core.params import Params, flat_fields, from_flat, to_flat
 
 P = TypeVar('P', bound=Params)
@@ -92,7 +92,7 @@ class ParamBinding(Generic[P]):
             candidate = from_flat(self._cls, changes, self._prefix, base=self.value)
             if self._on_change is not None:
                 self._on_change(self.value, candidate)
-        except ConfigError as exc:
+        except HisControlError as exc:   # ConfigError, ModelError: refused with the reason
             return SetParametersResult(successful=False, reason=str(exc))
         self.value = candidate
         return SetParametersResult(successful=True)

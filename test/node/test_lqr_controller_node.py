@@ -1,0 +1,131 @@
+"""lqr_controller with real rclpy: lifecycle gating, modes, watchdog, run-time redesign."""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import pytest
+from conftest import spin_until
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import SetBool  # noqa: E402
+
+from his_control.ros.lqr_controller import LqrControllerNode  # noqa: E402
+from his_control.ros.msgs import STATE_QOS, joint_state  # noqa: E402
+
+
+class Harness:
+    """Publishes estimates and actuator states; records the commands."""
+
+    def __init__(self, ctx: Any, executor: Any, **params: Any) -> None:
+        self.ctrl = LqrControllerNode(context=ctx, parameter_overrides=[
+            Parameter(k.replace('__', '.'), value=v) for k, v in params.items()])
+        self.node = rclpy.create_node('harness', context=ctx)
+        executor.add_node(self.ctrl)
+        executor.add_node(self.node)
+        self.executor = executor
+        self.cmds: list[tuple[int, float]] = []
+        self.node.create_subscription(JointState, 'actuator/speed_cmd', self._on_cmd, STATE_QOS)
+        self.est = self.node.create_publisher(JointState, 'roll/estimate', STATE_QOS)
+        self.act = self.node.create_publisher(JointState, 'actuator/state', STATE_QOS)
+
+    def _on_cmd(self, msg: JointState) -> None:
+        self.cmds.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                          msg.velocity[0]))
+
+    def feed(self, seconds: float, roll: float = 0.03, valid: bool = True) -> None:
+        """Publish estimate + actuator state at ~200 Hz for ``seconds`` of wall time."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            now = self.ctrl.get_clock().now().nanoseconds
+            self.act.publish(joint_state(now, ['his_motor', 'his_piston'], [0.0, 0.0],
+                                         [0.0, 0.0], [0.0, 0.0]))
+            self.est.publish(joint_state(
+                now, ['roll', 'estimate_valid', 'x1', 'x2', 'd'],
+                [roll, 1.0 if valid else 0.0, roll, 0.0, 0.0], [0.0] * 5, [0.0] * 5))
+            tick = time.monotonic() + 0.005
+            while time.monotonic() < tick:
+                self.executor.spin_once(timeout_sec=0.001)
+
+    def drain(self, seconds: float = 0.1) -> None:
+        """Spin without publishing, so messages in flight arrive."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.005)
+
+
+def test_nothing_is_published_before_activation(ros_context: Any, executor: Any) -> None:
+    h = Harness(ros_context, executor, mode='active')
+    h.feed(0.5)
+    assert h.cmds == [] and h.ctrl.controller is None
+    h.ctrl.trigger_configure()
+    h.feed(0.5)
+    assert h.cmds == []                           # configured but inactive: silent
+    h.ctrl.trigger_activate()
+    h.feed(0.5)
+    assert len(h.cmds) > 20 and any(abs(u) > 1.0 for _, u in h.cmds)
+    h.ctrl.trigger_deactivate()
+    h.drain()
+    assert h.cmds[-1][1] == 0.0                    # a final stop on deactivation
+    n = len(h.cmds)
+    h.feed(0.3)
+    assert len(h.cmds) == n                        # then silent
+
+
+def test_passive_mode_then_service_switch(ros_context: Any, executor: Any) -> None:
+    h = Harness(ros_context, executor, autostart=True)
+    h.feed(0.4)
+    assert h.cmds and all(u == 0.0 for _, u in h.cmds)     # passive: actuator held
+    client = h.node.create_client(SetBool, '/lqr_controller/set_active')
+    assert spin_until(executor, client.service_is_ready, 5.0)
+    future = client.call_async(SetBool.Request(data=True))
+    assert spin_until(executor, future.done, 5.0) and future.result().success
+    h.cmds.clear()
+    h.feed(0.4)
+    assert any(abs(u) > 1.0 for _, u in h.cmds)
+    assert h.ctrl.binding.value.mode == 'active'
+
+
+def test_watchdog_and_invalid_estimate_stop_the_motor(ros_context: Any,
+                                                      executor: Any) -> None:
+    h = Harness(ros_context, executor, autostart=True, mode='active')
+    h.feed(0.3)
+    assert abs(h.cmds[-1][1]) > 1.0
+    h.feed(0.05, valid=False)
+    h.drain()
+    h.cmds.clear()
+    h.feed(0.3, valid=False)
+    assert h.cmds and all(u == 0.0 for _, u in h.cmds)
+    h.feed(0.2)
+    h.drain(0.01)
+    h.cmds.clear()
+    t_stop = h.ctrl.get_clock().now().nanoseconds
+    assert spin_until(executor, lambda: any(u == 0.0 for _, u in h.cmds), 2.0)
+    first_zero = next(t for t, u in h.cmds if u == 0.0)
+    assert first_zero - t_stop < 0.2e9            # estimate_timeout 0.05 s + watchdog period
+
+
+def test_preset_change_redesigns_and_bad_values_are_refused(ros_context: Any,
+                                                            executor: Any) -> None:
+    h = Harness(ros_context, executor, autostart=True, mode='active')
+    k_before = h.ctrl.controller.design.K.copy()
+    res = h.ctrl.set_parameters([Parameter('design.preset', value='aggressive')])[0]
+    assert res.successful
+    assert abs(h.ctrl.controller.design.K[-1]) == pytest.approx(3162.2777, rel=1e-6)
+    assert abs(k_before[-1]) == pytest.approx(316.2278, rel=1e-6)
+    res = h.ctrl.set_parameters([Parameter('design.preset', value='reckless')])[0]
+    assert not res.successful and 'one of' in res.reason
+    res = h.ctrl.set_parameters([Parameter('model_file', value='/nonexistent.yaml')])[0]
+    assert not res.successful and 'cannot read model file' in res.reason
+    res = h.ctrl.set_parameters_atomically([Parameter('design.preset', value='custom'),
+                                            Parameter('design.q_diag', value=[1.0, 2.0])])
+    assert not res.successful and '4 states' in res.reason
+    assert h.ctrl.binding.value.design.preset == 'aggressive'
+    res = h.ctrl.set_parameters_atomically([
+        Parameter('design.preset', value='custom'),
+        Parameter('design.q_diag', value=[1.0, 1.0, 1e3, 1e6])])
+    assert res.successful
+    assert abs(h.ctrl.controller.design.K[-1]) == pytest.approx(1000.0, rel=1e-6)
