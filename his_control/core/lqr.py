@@ -190,3 +190,73 @@ def design_lqr(plant_si: TransferFunction, params: LqrDesignParams) -> LqrDesign
     if not np.all(poles.real < 0.0):
         raise ModelError(f'closed loop not stable: poles {np.round(poles, 3).tolist()}')
     return LqrDesign(K, K @ model.S, Q, float(params.r), model, poles, params.preset)
+
+
+@dataclass(frozen=True)
+class LqgLoop:
+    """The full LQG loop (plant, actuator, Kalman filter, LQR) as one state space, SI.
+
+    State: [x_a, x_p (n), xhat_p (n), dhat (if estimated), int xhat_1]; input d (N·m);
+    output: true roll (rad). ``A`` (N, N), ``E`` (N, 1), ``C`` (1, N).
+    """
+
+    A: FloatArray
+    E: FloatArray
+    C: FloatArray
+    L: FloatArray
+    poles: NDArray[np.complex128]
+
+    def disturbance_to_roll(self) -> TransferFunction:
+        """Predicted closed loop d -> roll (rad per N·m)."""
+        num, den = scipy.signal.ss2tf(self.A, self.E, self.C, np.zeros((1, 1)))
+        return TransferFunction.from_coefficients(_clean(num[0]), den)
+
+
+def lqg_loop(design: LqrDesign, plant_si: TransferFunction, params: LqrDesignParams,
+             Qc: FloatArray, r_c: float, estimate_disturbance: bool) -> LqgLoop:
+    """Close the loop through a steady-state continuous Kalman filter.
+
+    The filter's model: x_p' = A_p x_p + B_p (d - g x_a) with, if ``estimate_disturbance``,
+    d a random walk; ``Qc`` its continuous process noise (n or n+1 square), ``r_c`` the
+    continuous-equivalent measurement noise density (sigma^2 * sample period, rad^2 s).
+    L = P C^T / r_c from the filter CARE. The controller integrates the estimated roll.
+    """
+    p = observability_form(plant_si)
+    n = p.n_states
+    ne = n + 1 if estimate_disturbance else n
+    Ae = np.zeros((ne, ne))
+    Ae[:n, :n] = p.A
+    if estimate_disturbance:
+        Ae[:n, n] = p.B[:, 0]
+    Ce = np.zeros((1, ne))
+    Ce[0, 0] = 1.0
+    if Qc.shape != (ne, ne):
+        raise ConfigError(f'Qc must be {ne}x{ne}, got {Qc.shape}')
+    Pf = scipy.linalg.solve_continuous_are(Ae.T, Ce.T, Qc, np.array([[r_c]]))
+    L = (Pf @ Ce.T / r_c)[:, 0]
+    g = params.moment_gain_nm_per_m
+    km = params.lead_m_per_rev / (2.0 * math.pi)
+    K = design.K_si
+    N = 1 + n + ne + 1
+    ia, ip, ie, ii = 0, slice(1, 1 + n), slice(1 + n, 1 + n + ne), N - 1
+    A = np.zeros((N, N))
+    E = np.zeros((N, 1))
+    # u = -(K0 x_a + K[1:n+1] . reversed(xhat_p) + K[-1] int)
+    ku = np.zeros(N)
+    ku[ia] = K[0]
+    ku[1 + n:1 + n + n] = K[1:n + 1][::-1]
+    ku[ii] = K[-1]
+    A[ia, :] = -km * ku
+    A[ip, ip] = p.A
+    A[ip, ia] = -g * p.B[:, 0]
+    E[ip, 0] = p.B[:, 0]
+    Be = np.zeros(ne)
+    Be[:n] = p.B[:, 0]
+    A[ie, ie] = Ae - np.outer(L, Ce[0])
+    A[ie, ia] += -g * Be
+    A[ie, 1] += L                       # the measurement is the true roll x_1
+    A[ii, 1 + n] = 1.0                  # d/dt int = xhat_1
+    C = np.zeros((1, N))
+    C[0, 1] = 1.0
+    poles = np.linalg.eigvals(A).astype(np.complex128)
+    return LqgLoop(A, E, C, L, poles)
