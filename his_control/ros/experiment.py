@@ -142,8 +142,9 @@ def write_report(out: Path, runs: list[DropRun]) -> Path:
         paper_settle = f'{PAPER["release_settling_s"]:.1f}'
         lines.append(f'| {run.label} | {m.peak:.3f} | {paper_peak} | {settle} | '
                      f'{paper_settle} | {m.final:.3f} |')
-    lines += ['', 'Settling band: 2 % of the change from the initial to the final roll '
-              '(step: of the final value; release: of the initial angle).']
+    lines += ['', 'Settling: the roll stays within 2 % of the event size (the larger of '
+              '|initial - final| and the largest excursion) around the final value: for the '
+              'step, 2 % of the final roll; for the release, 2 % of the initial angle.']
     path = out / 'README.md'
     path.write_text('\n'.join(lines) + '\n')
     return path
