@@ -15,9 +15,7 @@ model change redesigns the gains and swaps them whole; a design that fails is re
 from __future__ import annotations
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -30,6 +28,7 @@ from his_control.core.model_io import load_model
 from his_control.resources import config_path
 from his_control.ros.msgs import STATE_QOS, diag_status, joint_state, ns_to_stamp, stamp_to_ns
 from his_control.ros.params import ParamBinding
+from his_control.ros.runner import run_node
 
 
 class LqrControllerNode(LifecycleNode):
@@ -226,17 +225,4 @@ def _state_indices(names: tuple[str, ...], n: int) -> dict[str, object] | None:
 
 def main(args: list[str] | None = None) -> None:
     """Run ``lqr_controller`` until Ctrl-C or shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = LqrControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HisControlError as exc:
-        print(f'lqr_controller: {exc}', flush=True)
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node('lqr_controller', LqrControllerNode, args)

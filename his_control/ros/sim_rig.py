@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import math
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure, JointState
@@ -28,6 +26,7 @@ from his_control.resources import config_path
 from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, diag_status, joint_state,
                                   joint_velocity, ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding
+from his_control.ros.runner import run_node
 
 #: Parameters that may change while running; the rest need a restart.
 _LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')
@@ -213,17 +212,4 @@ class SimRigNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run ``sim_rig`` until Ctrl-C or shutdown."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimRigNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except HisControlError as exc:
-        print(f'sim_rig: {exc}', flush=True)
-        raise SystemExit(2) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node('sim_rig', SimRigNode, args)

@@ -1,0 +1,174 @@
+"""``lvdt_driver``: one LVDT (left or right) -> calibrated, checked vertical displacement.
+
+Run once per sensor: ``lvdt_driver --ros-args -r __node:=lvdt_left -p side:=left
+--params-file config/lvdt_driver.yaml``. Readings come from a backend:
+
+- ``topic``: subscribes ``lvdt/<side>/raw`` (geometry_msgs/Vector3Stamped, ``vector.x`` in V,
+  sample time = header stamp; an unstamped message gets its receipt time);
+- ``iio``: polls a Linux IIO ADC channel at ``sample_rate_hz``, stamped with the node clock;
+- ``serial``: reads text lines from a DAQ (non-blocking, in a timer), stamped at receipt.
+
+Publishes ``lvdt/<side>/displacement`` (geometry_msgs/PointStamped, ``point.z`` in m, frame
+``lvdt_<side>``, stamped with the sample time; never a NaN or faulted value) and
+``/diagnostics`` at 1 Hz and at once when the fault state changes. The checks are
+:class:`his_control.core.lvdt_driver.LvdtChecker`.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.node import Node
+
+from his_control.core.errors import ConfigError, SampleError
+from his_control.core.lvdt_driver import (NS, IioReader, LvdtChecker, LvdtDriverParams,
+                                          RateMeter, SerialPortReader, diagnostic_summary,
+                                          resolve_side)
+from his_control.core.params import to_flat
+from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, diag_status, ns_to_stamp, stamp_to_ns
+from his_control.ros.params import ParamBinding
+from his_control.ros.runner import run_node
+
+#: Parameters that take effect only at start (they choose topics, devices, timers).
+_START_ONLY = ('side', 'backend', 'sample_rate_hz', 'iio.', 'serial.')
+_LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
+           'ERROR': DiagnosticStatus.ERROR}
+
+
+class LvdtDriverNode(Node):
+    """Reads one LVDT through a backend, checks and publishes its displacement."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__('lvdt_driver', **kwargs)
+        self.binding = ParamBinding(self, LvdtDriverParams, on_change=self._check_change)
+        p = self.binding.value
+        self.side = resolve_side(p.side, self.get_name())
+        self.frame_id = f'lvdt_{self.side}'
+        self.checker = LvdtChecker(p, self._now_ns())
+        self.rate = RateMeter(1.0)
+        self.iio: IioReader | None = None
+        self.serial: SerialPortReader | None = None
+        self._unstamped = 0
+        self._reported_state = ''
+
+        self.pub = self.create_publisher(PointStamped, f'lvdt/{self.side}/displacement',
+                                         SENSOR_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
+        if p.backend == 'topic':
+            self.source = self.resolve_topic_name(f'lvdt/{self.side}/raw')
+            self.create_subscription(Vector3Stamped, f'lvdt/{self.side}/raw', self._on_raw,
+                                     SENSOR_QOS)
+        elif p.backend == 'iio':
+            self.iio = IioReader(p.iio.device_dir, p.iio.channel)
+            self.source = f'iio {self.iio.source}'
+            self.create_timer(1.0 / p.sample_rate_hz, partial(self._on_iio, self.iio))
+        else:
+            self.serial = SerialPortReader(p.serial.port, p.serial.baud_rate,
+                                           p.serial.line_format,
+                                           int(NS / p.sample_rate_hz))
+            self.source = f'serial {p.serial.port} ({p.serial.line_format})'
+            self.create_timer(0.5 / p.sample_rate_hz, partial(self._on_serial, self.serial))
+        # A few polls per timeout: a dropout is seen at most a quarter timeout late.
+        self.create_timer(min(0.05, max(0.005, p.dropout_timeout_s / 4.0)), self._on_poll)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f'{self.side} LVDT from {self.source} -> '
+                               f'{self.resolve_topic_name(f"lvdt/{self.side}/displacement")}')
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    # --- parameters -----------------------------------------------------------------------
+    def _check_change(self, old: LvdtDriverParams, new: LvdtDriverParams) -> None:
+        before, after = to_flat(old), to_flat(new)
+        frozen = [k for k in after if after[k] != before[k] and k.startswith(_START_ONLY)]
+        if frozen:
+            raise ConfigError(f'{", ".join(frozen)} take effect only at start: restart '
+                              f'{self.get_name()}')
+        self.checker.reconfigure(new)
+        self._after_reading()
+
+    # --- backends -------------------------------------------------------------------------
+    def _on_raw(self, msg: Vector3Stamped) -> None:
+        rx = self._now_ns()
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp == 0:
+            self._unstamped += 1
+            stamp = rx
+        self._take(float(msg.vector.x), stamp, rx)
+
+    def _on_iio(self, reader: IioReader) -> None:
+        now = self._now_ns()
+        try:
+            volts = reader.read_volts()
+        except SampleError as exc:
+            # No reading: if it persists the dropout check reports it.
+            self.get_logger().warning(str(exc), throttle_duration_sec=1.0)
+            return
+        self._take(volts, now, now)
+
+    def _on_serial(self, reader: SerialPortReader) -> None:
+        now = self._now_ns()
+        errors = reader.port_errors
+        for stamp, line in reader.read(now):
+            self._take(line.volts, stamp, now)
+        if reader.port_errors != errors:
+            self.get_logger().error(reader.last_error, throttle_duration_sec=1.0)
+
+    # --- checks and outputs ---------------------------------------------------------------
+    def _take(self, volts: float, stamp_ns: int, rx_ns: int) -> None:
+        self.rate.add(rx_ns)
+        verdict = self.checker.update(volts, stamp_ns, rx_ns)
+        if verdict.z_m is not None:
+            msg = PointStamped()
+            msg.header.stamp = ns_to_stamp(stamp_ns)
+            msg.header.frame_id = self.frame_id
+            msg.point.z = verdict.z_m
+            self.pub.publish(msg)
+        self._after_reading()
+
+    def _on_poll(self) -> None:
+        self.checker.poll(self._now_ns())
+        self._after_reading()
+
+    def _after_reading(self) -> None:
+        """Report a change of fault state at once, not only at the next 1 Hz tick."""
+        state = self.checker.state
+        if state == self._reported_state:
+            return
+        self._reported_state = state
+        if self.checker.fault is not None:
+            self.get_logger().warning(f'{self.side} LVDT: {state}', throttle_duration_sec=1.0)
+        elif state == 'ok':
+            self.get_logger().info(f'{self.side} LVDT: publishing', throttle_duration_sec=1.0)
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        now = self._now_ns()
+        level, message, values = diagnostic_summary(self.checker, self.rate.rate_hz(now))
+        values['backend'] = self.binding.value.backend
+        if self.binding.value.backend == 'topic':
+            values['unstamped_samples'] = self._unstamped
+        if self.iio is not None:
+            values['iio_read_errors'] = self.iio.read_errors
+        if self.serial is not None:
+            values['serial_lines'] = self.serial.parser.lines
+            values['serial_garbage_lines'] = self.serial.parser.garbage
+            values['serial_port_errors'] = self.serial.port_errors
+            values['serial_port_open'] = self.serial.is_open
+        arr = DiagnosticArray()
+        arr.header.stamp = ns_to_stamp(now)
+        arr.status.append(diag_status(f'lvdt_driver: {self.side}', self.source, _LEVELS[level],
+                                      message, values))
+        self.pub_diag.publish(arr)
+
+    def destroy_node(self) -> None:
+        """Close the serial port with the node."""
+        if self.serial is not None:
+            self.serial.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run ``lvdt_driver`` until Ctrl-C or shutdown."""
+    run_node('lvdt_driver', LvdtDriverNode, args)
