@@ -108,3 +108,32 @@ def test_custom_q_and_refusals(t0_si: TransferFunction) -> None:
     with pytest.raises(ModelError, match='strictly proper'):
         augmented_model(TransferFunction.from_coefficients([1.0, 0.0, 1.0], [1.0, 1.0, 1.0]),
                         LqrDesignParams())
+
+
+def test_lqg_loop_obeys_the_separation_principle(t0_si: TransferFunction) -> None:
+    import scipy.linalg
+    from his_control.core.lqr import lqg_loop
+    params = LqrDesignParams(preset='moderate')
+    design = design_lqr(t0_si, params)
+    Qc = np.diag([1e-6, 1e-4, 100.0])
+    loop = lqg_loop(design, t0_si, params, Qc, 1e-10, estimate_disturbance=True)
+    from his_control.core.lti import observability_form
+    p = observability_form(t0_si)
+    Ae = np.zeros((3, 3))
+    Ae[:2, :2] = p.A
+    Ae[:2, 2] = p.B[:, 0]
+    Ce = np.array([[1.0, 0.0, 0.0]])
+    observer = scipy.linalg.eigvals(Ae - np.outer(loop.L, Ce[0]))
+    expected = np.sort_complex(np.concatenate([design.poles, observer]))
+    np.testing.assert_allclose(np.sort_complex(loop.poles), expected, rtol=1e-6, atol=1e-6)
+    assert np.all(observer.real < 0)
+    cl = loop.disturbance_to_roll()
+    assert abs(cl.dc_gain()) < 1e-9 * abs(t0_si.dc_gain())
+
+
+def test_design_command_writes_its_figures(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from his_control.analysis.lqr_design import main
+    assert main(['--out', str(tmp_path)]) == 0
+    assert (tmp_path / 'lqr_bode.png').stat().st_size > 10000
+    assert (tmp_path / 'lqr_poles.png').stat().st_size > 10000
+    assert main(['--model', str(tmp_path / 'missing.yaml'), '--out', str(tmp_path)]) == 2

@@ -1,0 +1,28 @@
+# roll_estimator: Kalman roll estimator on the identified plant (DESIGN.md section 4).
+# SI units unless the name says otherwise. Every float has a decimal point (ROS refuses an
+# integer for a double). Live: the noises, the gate, the timeouts, the pairing tolerance, the
+# initial sigmas and the piston extrapolation; the rest take effect at start only.
+roll_estimator:
+  ros__parameters:
+    model_file: models/paper_t0.yaml    # plant, looked up in this config folder
+    lever_arm_m: 0.5                    # must match the rig (sim_rig lvdt.lever_arm_m)
+    moment_gain_nm_per_m: 1630.0        # must match the rig (sim_rig actuator.*)
+    lead_m_per_rev: 0.005               # piston speed from a motor speed command
+    piston_speed_source: state          # state (his_piston velocity, else command), command, none
+    max_extrapolation_s: 0.05           # then the piston is held
+    piston_range_m: 0.1                 # positions beyond +/- this are refused
+    pair_tolerance_s: 0.001             # left/right stamps paired within this
+    measurement_noise_rad: 0.000141421356   # sqrt(2) * 1e-4 m / (2 * 0.5 m): rig LVDT noise
+    process_noise_nm_sqrt_s: 0.2        # white moment through B: sqrt of (N*m)^2*s
+    estimate_disturbance: true          # roll actuator moment as a random-walk state
+    disturbance_random_walk_nm_per_sqrt_s: 10.0
+    initial_roll_sigma_rad: 0.1
+    initial_rate_sigma_rad_s: 1.0
+    initial_disturbance_sigma_nm: 100.0
+    gate_sigma: 5.0                     # normalised innovation gate
+    max_consecutive_outliers: 20        # then restart from the measurements
+    jump_outliers: 3                    # this many rejections in a row: a sudden change (drop)
+    warmup_updates: 10                  # accepted measurements before the estimate is valid
+    measurement_timeout_s: 0.05         # then predict only
+    invalid_timeout_s: 0.5              # then estimate_valid = 0
+    predict_rate_hz: 100.0              # predictions while measurements are missing

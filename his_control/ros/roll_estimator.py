@@ -1,0 +1,187 @@
+"""``roll_estimator``: roll measurement and Kalman estimate from the two LVDT displacements.
+
+Subscribes ``lvdt/left/displacement`` and ``lvdt/right/displacement`` (PointStamped, point.z,
+m, sensor QoS), ``actuator/state`` (JointState, his_piston position m and velocity m/s) and
+``actuator/speed_cmd`` (JointState, his_motor velocity rad/s). Publishes, stamped with the
+measurement time (reliable QoS, which any subscriber matches):
+
+* ``roll/measured`` (Vector3Stamped, vector.x = roll rad, frame base_link), one per pair;
+* ``roll/estimate`` (JointState): 'roll' (position rad, velocity rad/s, effort = estimated
+  disturbance N·m), 'estimate_valid' (position 1.0 / 0.0), then 'x1'..'xn' and 'd' with
+  position = state (SI) and effort = its 1 sigma;
+* ``roll/estimate/covariance`` (Float64MultiArray, row-major, dims 'rows', 'cols');
+* ``/diagnostics`` at 1 Hz.
+
+While measurements are missing it publishes predictions at ``predict_rate_hz``. The filter is
+:class:`his_control.core.estimator.RollEstimator`.
+"""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from his_control.core.errors import SampleError
+from his_control.core.estimator import NS, RollEstimate, RollEstimator, RollEstimatorParams
+from his_control.core.model_io import load_model
+from his_control.resources import config_path
+from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, diag_status, joint_state,
+                                  joint_velocity, ns_to_stamp, stamp_to_ns)
+from his_control.ros.params import ParamBinding
+from his_control.ros.runner import run_node
+
+FRAME = 'base_link'
+
+
+class RollEstimatorNode(Node):
+    """Converts LVDT and actuator messages for the core estimator and publishes its output."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__('roll_estimator', **kwargs)
+        self.binding = ParamBinding(self, RollEstimatorParams, on_change=self._check_change)
+        p = self.binding.value
+        model_path = config_path(p.model_file)
+        self.core = RollEstimator(p, load_model(model_path).si())
+        self._names = ['roll', 'estimate_valid', *self.core.filter.state_names]
+        self.get_logger().info(
+            f'plant {model_path}: states {", ".join(self.core.filter.state_names)}; '
+            f'measurement noise {p.measurement_noise_rad:.3g} rad')
+
+        self.pub_measured = self.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
+        self.pub_estimate = self.create_publisher(JointState, 'roll/estimate', STATE_QOS)
+        self.pub_cov = self.create_publisher(Float64MultiArray, 'roll/estimate/covariance',
+                                             STATE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
+        for side in ('left', 'right'):
+            self.create_subscription(
+                PointStamped, f'lvdt/{side}/displacement',
+                lambda msg, side=side: self._on_displacement(side, msg), SENSOR_QOS)
+        self.create_subscription(JointState, 'actuator/state', self._on_actuator, STATE_QOS)
+        self.create_subscription(JointState, 'actuator/speed_cmd', self._on_command, STATE_QOS)
+
+        self._last_stamp_ns: int | None = None     # newest estimate's stamp (measurement time)
+        self._last_receipt_ns: int | None = None   # node clock when its measurement came in
+        self._last_error = ''
+        self._diag_prev = (self.get_clock().now().nanoseconds, 0, 0.0, 0)
+        self.create_timer(1.0 / p.predict_rate_hz, self._on_tick)
+        self.create_timer(1.0, self._on_diagnostics)
+
+    # --- parameters -----------------------------------------------------------------------
+    def _check_change(self, _old: RollEstimatorParams, new: RollEstimatorParams) -> None:
+        self.core.set_params(new)
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _on_displacement(self, side: str, msg: PointStamped) -> None:
+        try:
+            estimates = self.core.offer_displacement(side, stamp_to_ns(msg.header.stamp),
+                                                     float(msg.point.z))
+        except SampleError as exc:
+            self._refuse(f'{side} displacement', exc)
+            return
+        for est in estimates:
+            self._last_stamp_ns = est.t_ns
+            self._last_receipt_ns = self.get_clock().now().nanoseconds
+            self._publish(est)
+
+    def _on_actuator(self, msg: JointState) -> None:
+        try:
+            i = list(msg.name).index('his_piston')
+            velocity = float(msg.velocity[i]) if i < len(msg.velocity) else None
+            self.core.offer_actuator_state(stamp_to_ns(msg.header.stamp),
+                                           float(msg.position[i]), velocity)
+        except (SampleError, ValueError, IndexError) as exc:
+            self._refuse('actuator state', exc)
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            self.core.offer_motor_command(joint_velocity(msg, 'his_motor'))
+        except (SampleError, KeyError, ValueError, IndexError) as exc:
+            self._refuse('speed command', exc)
+
+    def _refuse(self, what: str, exc: Exception) -> None:
+        self._last_error = f'{what} ignored: {exc}'
+        self.get_logger().warning(self._last_error, throttle_duration_sec=1.0)
+
+    # --- outputs --------------------------------------------------------------------------
+    def _stamp_time_now(self) -> int | None:
+        """Now on the measurements' time base: the last stamp plus the time since it came."""
+        if self._last_stamp_ns is None or self._last_receipt_ns is None:
+            return None
+        return self._last_stamp_ns + self.get_clock().now().nanoseconds - self._last_receipt_ns
+
+    def _on_tick(self) -> None:
+        t_ns = self._stamp_time_now()
+        if t_ns is None:
+            return
+        est = self.core.tick(t_ns)
+        if est is not None:
+            self._publish(est)
+
+    def _publish(self, est: RollEstimate) -> None:
+        stamp = ns_to_stamp(est.t_ns)
+        if est.measured_roll_rad is not None:
+            msg = Vector3Stamped()
+            msg.header.stamp = stamp
+            msg.header.frame_id = FRAME
+            msg.vector.x = est.measured_roll_rad
+            self.pub_measured.publish(msg)
+        n = len(est.x)
+        sigma = est.sigma
+        js = joint_state(est.t_ns, self._names,
+                         [est.roll_rad, 1.0 if est.valid else 0.0, *est.x],
+                         [est.roll_rate_rad_s, 0.0, *([0.0] * n)],
+                         [est.disturbance_nm, 0.0, *sigma])
+        js.header.frame_id = FRAME
+        self.pub_estimate.publish(js)
+        cov = Float64MultiArray()
+        cov.layout.dim = [MultiArrayDimension(label='rows', size=n, stride=n * n),
+                          MultiArrayDimension(label='cols', size=n, stride=n)]
+        cov.data = [float(v) for v in est.P.ravel()]
+        self.pub_cov.publish(cov)
+
+    def _on_diagnostics(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        stats = self.core.filter.stats
+        t_prev, updates_prev, nis_sum_prev, nis_n_prev = self._diag_prev
+        self._diag_prev = (now, stats.updates, stats.nis_sum, stats.nis_count)
+        period_s = (now - t_prev) / NS
+        nis_n = stats.nis_count - nis_n_prev
+        t_est = self._stamp_time_now()
+        status = 'waiting' if t_est is None else self.core.status(t_est)
+        level, message = {
+            'waiting': (DiagnosticStatus.WARN, 'no measurements yet'),
+            'tracking': (DiagnosticStatus.OK, 'tracking'),
+            'predicting': (DiagnosticStatus.WARN, 'no measurements: predicting only'),
+            'invalid': (DiagnosticStatus.ERROR, 'estimate invalid'),
+        }[status]
+        if self._last_error and level == DiagnosticStatus.OK:
+            level, message = DiagnosticStatus.WARN, self._last_error
+        self._last_error = ''
+        since = 'n/a' if self._last_receipt_ns is None else \
+            f'{(now - self._last_receipt_ns) / NS:.3f}'
+        pairer = self.core.pairer
+        arr = DiagnosticArray()
+        arr.header.stamp = ns_to_stamp(now)
+        arr.status.append(diag_status('roll_estimator', 'roll_estimator', level, message, {
+            'status': status,
+            'update_rate_hz': f'{(stats.updates - updates_prev) / period_s:.1f}'
+                              if period_s > 0 else 'n/a',
+            'samples_paired': pairer.paired,
+            'unmatched_dropped': pairer.unmatched,
+            'samples_refused': self.core.samples_refused,
+            'outliers_rejected': stats.outliers,
+            'jumps_detected': stats.jumps,
+            'resets': stats.total_resets,
+            **{f'resets_{k}': v for k, v in stats.resets.items()},
+            'mean_nis': f'{(stats.nis_sum - nis_sum_prev) / nis_n:.3f}' if nis_n else 'n/a',
+            'time_since_measurement_s': since,
+            'actuator_samples_refused': self.core.filter.piston.refused,
+        }))
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run ``roll_estimator`` until Ctrl-C or shutdown."""
+    run_node('roll_estimator', RollEstimatorNode, args)

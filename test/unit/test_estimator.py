@@ -1,0 +1,544 @@
+"""The Kalman roll estimator (core, no ROS): filterpy cross-check, invariants, gating, timeouts,
+pairing, and the simulated rig's drop test against ground truth."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.linalg
+from filterpy.kalman import KalmanFilter
+
+from his_control.core.errors import ConfigError, SampleError
+from his_control.core.estimator import (NS, DisplacementPairer, PistonTrack, RollEstimate,
+                                        RollEstimator, RollEstimatorParams, RollKalmanFilter,
+                                        check_live_change, van_loan_q)
+from his_control.core.lti import TransferFunction, observability_form, zoh
+from his_control.core.lvdt import displacements
+from his_control.core.model_io import load_model
+from his_control.core.rig import RigSimulator, SimRigParams
+from his_control.resources import config_path
+
+MS = 1_000_000
+
+
+@pytest.fixture(scope='module')
+def plant() -> TransferFunction:
+    return load_model(config_path('models/paper_t0.yaml')).si()
+
+
+def assert_finite(est: RollEstimate) -> None:
+    numbers = [est.roll_rad, est.roll_rate_rad_s, est.disturbance_nm, est.innovation_rad,
+               est.nis, *est.x, *est.P.ravel(), *est.sigma]
+    if est.measured_roll_rad is not None:
+        numbers.append(est.measured_roll_rad)
+    assert np.all(np.isfinite(numbers)), est
+
+
+def converge_still(f: RollKalmanFilter, rng: np.random.Generator, n: int = 200,
+                   t0_ns: int = NS) -> int:
+    """Feed ``n`` measurements of a rig at rest (noise only) at 200 Hz; the last stamp."""
+    sigma = f.params.measurement_noise_rad
+    t = t0_ns
+    for _ in range(n):
+        t += 5 * MS
+        f.update(t, float(rng.normal(0.0, sigma)))
+    return t
+
+
+# --- parameters -----------------------------------------------------------------------------
+
+def test_default_parameters_follow_the_rig() -> None:
+    p = RollEstimatorParams()
+    rig = SimRigParams()
+    noise_m = rig.lvdt.noise_std_v / rig.lvdt.sensitivity_v_per_m
+    assert p.measurement_noise_rad == pytest.approx(
+        math.sqrt(2.0) * noise_m / (2.0 * rig.lvdt.lever_arm_m), rel=1e-12)
+    assert p.lever_arm_m == rig.lvdt.lever_arm_m
+    assert p.moment_gain_nm_per_m == rig.actuator.moment_gain_nm_per_m
+    assert p.lead_m_per_rev == rig.actuator.lead_m_per_rev
+
+
+def test_invalid_parameters_are_refused_with_a_reason() -> None:
+    with pytest.raises(ConfigError, match='must exceed'):
+        RollEstimatorParams(measurement_timeout_s=0.5, invalid_timeout_s=0.2)
+    with pytest.raises(ConfigError, match='measurement_noise_rad'):
+        RollEstimatorParams(measurement_noise_rad=0.0)
+    with pytest.raises(ConfigError, match='piston_speed_source'):
+        RollEstimatorParams(piston_speed_source='guess')
+    old = RollEstimatorParams()
+    with pytest.raises(ConfigError, match='model_file.*restart'):
+        check_live_change(old, replace(old, model_file='models/other.yaml'))
+    with pytest.raises(ConfigError, match='estimate_disturbance'):
+        check_live_change(old, replace(old, estimate_disturbance=False))
+    check_live_change(old, replace(old, gate_sigma=3.0, measurement_noise_rad=1e-3))
+
+
+def test_live_change_takes_effect(plant: TransferFunction) -> None:
+    est = RollEstimator(RollEstimatorParams(), plant)
+    q_before = est.filter.discretise(5 * MS)[2].copy()
+    est.set_params(replace(est.params, measurement_noise_rad=2e-3, process_noise_nm_sqrt_s=3.0,
+                           pair_tolerance_s=0.004))
+    assert est.filter.R[0, 0] == pytest.approx(4e-6)
+    assert est.pairer.tolerance_ns == 4 * MS
+    assert not np.allclose(est.filter.discretise(5 * MS)[2], q_before)   # cache dropped
+    with pytest.raises(ConfigError):
+        est.set_params(replace(est.params, lever_arm_m=0.6))
+    assert est.params.lever_arm_m == 0.5
+
+
+# --- discretisation -------------------------------------------------------------------------
+
+def test_van_loan_matches_closed_forms() -> None:
+    a, q, dt = 3.0, 2.5, 0.2
+    got = van_loan_q(np.array([[-a]]), np.array([[q]]), dt)[0, 0]
+    assert got == pytest.approx(q * (1.0 - math.exp(-2.0 * a * dt)) / (2.0 * a), rel=1e-12)
+    # Double integrator driven on its rate: Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]].
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    Qc = np.array([[0.0, 0.0], [0.0, q]])
+    dt = 7.0   # long: takes the doubling path (||A|| dt > 1)
+    expected = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+    np.testing.assert_allclose(van_loan_q(A, Qc, dt), expected, rtol=1e-11)
+
+
+def test_van_loan_long_step_stays_finite_and_converges() -> None:
+    a, q = 200.0, 1.0   # stiff: e^{a dt} overflows a single Van Loan exponential
+    got = van_loan_q(np.array([[-a]]), np.array([[q]]), 10.0)[0, 0]
+    assert got == pytest.approx(q / (2.0 * a), rel=1e-10)
+
+
+# --- filterpy cross-check -------------------------------------------------------------------
+
+def test_filter_agrees_with_a_plain_filterpy_loop(plant: TransferFunction) -> None:
+    params = RollEstimatorParams(piston_speed_source='none')
+    f = RollKalmanFilter(params, plant)
+    # The model written out here, independently of the estimator's own matrices.
+    ss = observability_form(plant)
+    A = np.zeros((3, 3))
+    A[:2, :2] = ss.A
+    A[:2, 2] = ss.B[:, 0]
+    B = np.zeros((3, 1))
+    B[:2, 0] = ss.B[:, 0]
+    H = np.array([[1.0, 0.0, ss.D[0, 0]]])
+    R = np.array([[params.measurement_noise_rad ** 2]])
+    Qc = np.zeros((3, 3))
+    Qc[:2, :2] = np.outer(ss.B[:, 0], ss.B[:, 0]) * params.process_noise_nm_sqrt_s ** 2
+    Qc[2, 2] = params.disturbance_random_walk_nm_per_sqrt_s ** 2
+
+    def q_direct(dt: float) -> np.ndarray:
+        block = np.zeros((6, 6))
+        block[:3, :3] = -A
+        block[:3, 3:] = Qc
+        block[3:, 3:] = A.T
+        e = scipy.linalg.expm(block * dt)
+        return e[3:, 3:].T @ e[:3, 3:]
+
+    kf = KalmanFilter(dim_x=3, dim_z=1, dim_u=1)
+    kf.x = np.zeros((3, 1))
+    kf.P = np.diag([params.initial_roll_sigma_rad ** 2, params.initial_rate_sigma_rad_s ** 2,
+                    params.initial_disturbance_sigma_nm ** 2])
+    g = params.moment_gain_nm_per_m
+    rng = np.random.default_rng(20240611)
+    x_true = np.array([0.01, 0.0, 5.0])
+    t, piston_prev = NS, 0.0
+    for k in range(400):
+        dt_ns = int(rng.integers(3 * MS, 8 * MS))
+        t += dt_ns
+        piston = 0.01 * math.sin(0.7 * k * 0.005)
+        f.piston.offer_state(t, piston)
+        F, G = zoh(A, B, dt_ns / NS)
+        Q = q_direct(dt_ns / NS)
+        u = -g * 0.5 * (piston_prev + piston)   # the known moment, trapezoid over the step
+        x_true = F @ x_true + G[:, 0] * u + rng.multivariate_normal(np.zeros(3), Q,
+                                                                    method='eigh')
+        z = float(H[0] @ x_true + rng.normal(0.0, params.measurement_noise_rad))
+        if k > 0:
+            kf.predict(u=np.array([[u]]), B=G, F=F, Q=Q)
+        kf.update(np.array([[z]]), R=R, H=H)
+        est = f.update(t, z)
+        scale = np.sqrt(np.diag(kf.P))
+        np.testing.assert_allclose(est.x, kf.x[:, 0], rtol=1e-9, atol=1e-9 * scale.min())
+        np.testing.assert_array_less(np.abs(est.P - kf.P), 1e-9 * np.outer(scale, scale))
+        piston_prev = piston
+    assert f.stats.outliers == 0 and f.stats.jumps == 0 and f.stats.total_resets == 0
+
+
+# --- invariants -----------------------------------------------------------------------------
+
+def test_covariance_stays_symmetric_positive_semidefinite(plant: TransferFunction) -> None:
+    """Property: random dt, gaps (with predictions), spikes and a moving piston."""
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    rng = np.random.default_rng(314159)
+    t = NS
+    outputs = []
+    for _ in range(2000):
+        if rng.random() < 0.01:   # a gap, predicted across at 100 Hz, sometimes past invalid
+            gap = int(rng.uniform(0.06, 0.8) * NS)
+            for tick in range(t + 10 * MS, t + gap, 10 * MS):
+                outputs.append(f.predict_only(tick))
+            t += gap
+        t += int(rng.integers(1 * MS, 30 * MS))
+        f.piston.offer_state(t, float(np.clip(rng.normal(0.0, 0.02), -0.04, 0.04)),
+                             float(rng.normal(0.0, 0.05)))
+        z = 0.03 * math.sin(2.0 * math.pi * 1.3 * t / NS) + rng.normal(0.0, 1.4e-4)
+        if rng.random() < 0.02:
+            z += rng.choice([-1.0, 1.0]) * rng.uniform(0.005, 0.05)
+        outputs.append(f.update(t, z))
+    assert f.stats.outliers > 0 and f.stats.resets['stale'] > 0   # the run did exercise them
+    for est in outputs:
+        assert est is not None
+        assert_finite(est)
+        assert np.array_equal(est.P, est.P.T)
+        d = np.sqrt(np.diag(est.P))
+        assert np.all(d > 0.0)
+        corr = est.P / np.outer(d, d)
+        assert np.linalg.eigvalsh(corr).min() >= -1e-9
+
+
+@pytest.mark.filterwarnings('ignore:invalid value encountered:RuntimeWarning')
+def test_non_finite_filter_resets_and_flags_invalid(plant: TransferFunction) -> None:
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    t = converge_still(f, np.random.default_rng(5))
+    f.kf.x[1, 0] = math.nan   # as if the numerics broke
+    est = f.update(t + 5 * MS, 1e-4)
+    assert_finite(est)
+    assert not est.valid and f.stats.resets['numeric'] == 1
+    t = converge_still(f, np.random.default_rng(6), t0_ns=t + 5 * MS)
+    f.kf.P[0, 0] = math.inf
+    f._post = (f.kf.x.copy(), f.kf.P.copy())
+    est = f.predict_only(t + 200 * MS)
+    assert est is not None
+    assert_finite(est)
+    assert not est.valid and f.stats.resets['numeric'] == 2
+
+
+def test_faulty_but_finite_inputs_never_give_a_non_finite_output(
+        plant: TransferFunction) -> None:
+    est = RollEstimator(RollEstimatorParams(), plant)
+    rng = np.random.default_rng(99)
+    out: list[RollEstimate] = []
+    refused = 0
+    t = NS
+    for _ in range(4000):
+        kind = rng.integers(0, 10)
+        t += int(rng.integers(0, 12 * MS))
+        stamp = t
+        if kind == 0:
+            stamp = t - int(rng.integers(0, 3 * NS))   # back in time (a looping bag)
+        z = float(rng.normal(0.0, 1e-3))
+        if kind == 1:
+            z = float(rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-3, 3))   # absurd
+        for side in (('left',) if kind == 2 else ('left', 'right')):
+            try:
+                out += est.offer_displacement(side, stamp, z if side == 'left' else -z)
+            except SampleError:
+                refused += 1
+        try:
+            est.offer_actuator_state(stamp, float(rng.normal(0.0, 0.05 if kind != 3 else 5.0)),
+                                     float(rng.normal(0.0, 1.0)))
+        except SampleError:
+            refused += 1
+        est.offer_motor_command(float(rng.normal(0.0, 300.0)))
+        if kind == 4:
+            tick = est.tick(t + int(rng.integers(0, 2 * NS)))
+            if tick is not None:
+                out.append(tick)
+    assert len(out) > 1000 and refused > 100
+    assert est.filter.stats.total_resets > 10
+    for e in out:
+        assert_finite(e)
+
+
+# --- gating ---------------------------------------------------------------------------------
+
+def test_gate_rejects_a_50_sigma_jump_and_keeps_a_normal_one(plant: TransferFunction) -> None:
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    rng = np.random.default_rng(11)
+    t = converge_still(f, rng) + 5 * MS
+    prior = f.predict_only(t)            # the prediction, not fused: S = P11 + R
+    assert prior is not None
+    s = prior.P[0, 0] + f.R[0, 0]
+    est = f.update(t, prior.roll_rad + 50.0 * math.sqrt(s))
+    assert not est.accepted and est.nis == pytest.approx(2500.0, rel=1e-9)
+    assert f.stats.outliers == 1
+    assert est.roll_rad == pytest.approx(prior.roll_rad, abs=1e-15)   # not used
+    np.testing.assert_array_equal(est.P, prior.P)
+    t += 5 * MS
+    prior = f.predict_only(t)
+    assert prior is not None
+    s = prior.P[0, 0] + f.R[0, 0]
+    est = f.update(t, prior.roll_rad + 1.0 * math.sqrt(s))
+    assert est.accepted and est.nis == pytest.approx(1.0, rel=1e-9)
+    assert est.roll_rad != pytest.approx(prior.roll_rad, abs=1e-9)
+    assert f.stats.outliers == 1 and f.stats.jumps == 0
+
+
+def test_a_burst_of_spikes_is_not_taken_for_a_jump(plant: TransferFunction) -> None:
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    rng = np.random.default_rng(12)
+    t = converge_still(f, rng)
+    for _ in range(2):   # two spikes in a row, like a 2 V LVDT spike: 0.02 rad
+        t += 5 * MS
+        f.update(t, 0.02)
+    assert f.stats.jumps == 1                 # the replay was tried ...
+    assert f.stats.outliers == 2              # ... and still refused both
+    t = converge_still(f, rng, n=20, t0_ns=t)
+    est = f.predict_only(t)
+    assert est is not None and abs(est.roll_rad) < 5.0 * f.params.measurement_noise_rad
+
+
+def test_a_lasting_step_of_the_measurement_restarts_the_filter(
+        plant: TransferFunction) -> None:
+    """A roll cannot step (a re-zeroed sensor): no jump of d explains it, so after
+    max_consecutive_outliers the filter restarts from the measurements and follows them."""
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    rng = np.random.default_rng(13)
+    t = converge_still(f, rng)
+    sigma = f.params.measurement_noise_rad
+    for _ in range(60):   # steps by 0.01 rad (70 sigma) and stays
+        t += 5 * MS
+        est = f.update(t, 0.01 + rng.normal(0.0, sigma))
+    assert f.stats.jumps >= 1 and f.stats.resets['outliers'] == 1
+    assert est.valid and est.roll_rad == pytest.approx(0.01, abs=5.0 * sigma)
+
+
+def test_lasting_outliers_without_jumps_restart_the_filter(plant: TransferFunction) -> None:
+    params = RollEstimatorParams(jump_outliers=0, max_consecutive_outliers=20)
+    f = RollKalmanFilter(params, plant)
+    t = converge_still(f, np.random.default_rng(14))
+    for k in range(20):
+        t += 5 * MS
+        est = f.update(t, 0.05)
+        assert est.accepted == (k == 19)
+    assert f.stats.resets['outliers'] == 1 and f.stats.outliers == 20
+    assert est.roll_rad == pytest.approx(0.05, abs=1e-4) and not est.valid
+
+
+# --- time -----------------------------------------------------------------------------------
+
+def test_backwards_time_resets_to_the_initial_state(plant: TransferFunction) -> None:
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    t = converge_still(f, np.random.default_rng(21))
+    assert f.update(t + 5 * MS, 0.0).valid
+    est = f.update(t - NS, 0.003)
+    fresh = RollKalmanFilter(RollEstimatorParams(), plant).update(t - NS, 0.003)
+    assert f.stats.resets['time_jump'] == 1
+    np.testing.assert_array_equal(est.x, fresh.x)
+    np.testing.assert_array_equal(est.P, fresh.P)
+    assert not est.valid
+
+
+def test_predict_only_grows_the_covariance_then_flags_invalid(plant: TransferFunction) -> None:
+    p = RollEstimatorParams()
+    est = RollEstimator(p, plant)
+    twin = RollEstimator(p, plant)
+    rng = np.random.default_rng(22)
+    t = NS
+    a = p.lever_arm_m
+    for _ in range(100):
+        t += 5 * MS
+        zl, zr = displacements(0.01 + rng.normal(0.0, 1e-4), a)
+        for e in (est, twin):
+            e.offer_displacement('left', t, zl)
+            last = e.offer_displacement('right', t, zr)[-1]
+    assert last.valid and est.status(t) == 'tracking'
+    assert est.tick(t + int(p.measurement_timeout_s * NS)) is None   # not timed out yet
+    preds = []
+    for tick in range(t + 60 * MS, t + 900 * MS, 10 * MS):
+        preds.append(est.tick(tick))
+    assert all(pr is not None and pr.predict_only for pr in preds)
+    var_d = [pr.P[2, 2] for pr in preds]
+    assert all(b > a_ for a_, b in zip(var_d, var_d[1:]))   # d random walk: strictly grows
+    assert preds[-1].P[0, 0] > 10.0 * last.P[0, 0]
+    ages = [(pr.t_ns - t) / NS for pr in preds]
+    for age, pr in zip(ages, preds):
+        assert pr.valid == (age <= p.invalid_timeout_s)
+        assert_finite(pr)
+    assert est.status(preds[-1].t_ns) == 'invalid'
+    assert est.status(t + 100 * MS) == 'predicting'
+    # The predictions never touch the posterior: a measurement inside invalid_timeout_s is
+    # fused exactly as without them.
+    t_back = t + 300 * MS
+    zl, zr = displacements(0.01, a)
+    est.filter.stats.resets['stale'] = 0
+    got = [e.offer_displacement('left', t_back, zl) + e.offer_displacement('right', t_back, zr)
+           for e in (est, twin)]
+    np.testing.assert_array_equal(got[0][0].x, got[1][0].x)
+    np.testing.assert_array_equal(got[0][0].P, got[1][0].P)
+
+
+def test_a_measurement_after_the_invalid_timeout_restarts(plant: TransferFunction) -> None:
+    f = RollKalmanFilter(RollEstimatorParams(), plant)
+    t = converge_still(f, np.random.default_rng(23))
+    est = f.update(t + int(0.6 * NS), 0.0)
+    assert f.stats.resets['stale'] == 1 and not est.valid
+
+
+# --- pairing --------------------------------------------------------------------------------
+
+def test_pairing_within_tolerance() -> None:
+    pairer = DisplacementPairer(tolerance_ns=1 * MS)
+    assert pairer.offer('left', 100 * MS, 0.001) is None
+    pair = pairer.offer('right', 100 * MS + 600_000, -0.001)
+    assert pair is not None
+    assert (pair.t_ns, pair.z_left_m, pair.z_right_m) == (100 * MS + 300_000, 0.001, -0.001)
+    # Beyond the tolerance: no pair; the stale left goes once the right has moved on.
+    assert pairer.offer('left', 105 * MS, 0.002) is None
+    assert pairer.offer('right', 106 * MS + 1, -0.002) is None
+    assert pairer.unmatched == 1 and pairer.waiting() == 1
+    # Right arrives first this time; the next left pairs with it.
+    pair = pairer.offer('left', 106 * MS, 0.003)
+    assert pair is not None and pair.t_right_ns == 106 * MS + 1
+    assert pairer.paired == 2 and pairer.unmatched == 1
+
+
+def test_lost_samples_are_dropped_and_counted() -> None:
+    pairer = DisplacementPairer(tolerance_ns=1 * MS)
+    pairs = []
+    for k in range(100):
+        t = k * 5 * MS
+        pairs.append(pairer.offer('left', t, 0.0))
+        if k % 10 != 3:                       # every tenth right sample is lost
+            pairs.append(pairer.offer('right', t, 0.0))
+    assert sum(p is not None for p in pairs) == 90
+    assert pairer.unmatched == 10 and pairer.waiting() == 0
+    # One side gone: the other's samples are held at most max_waiting, then dropped.
+    for k in range(100, 300):
+        pairer.offer('left', k * 5 * MS, 0.0)
+    assert pairer.waiting() == pairer.max_waiting
+    assert pairer.unmatched == 10 + 200 - pairer.max_waiting
+
+
+def test_pairing_survives_interleaving_and_time_jumps() -> None:
+    pairer = DisplacementPairer(tolerance_ns=0)
+    for k in range(5):                          # all lefts first, then all rights
+        assert pairer.offer('left', k * 5 * MS, float(k)) is None
+    got = [pairer.offer('right', k * 5 * MS, -float(k)) for k in range(5)]
+    assert [p.z_left_m for p in got if p] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    pairer.offer('left', 10 * MS, 0.0)          # back in time on the left
+    assert pairer.time_jumps == 1
+    assert pairer.offer('right', 10 * MS, 0.0) is not None
+    with pytest.raises(SampleError):
+        pairer.offer('left', 20 * MS, math.inf)
+    with pytest.raises(SampleError):
+        pairer.offer('middle', 20 * MS, 0.0)
+
+
+def test_impossible_displacements_are_refused(plant: TransferFunction) -> None:
+    est = RollEstimator(RollEstimatorParams(), plant)
+    est.offer_displacement('left', NS, 0.8)
+    with pytest.raises(SampleError, match='spacing'):
+        est.offer_displacement('right', NS, -0.8)   # 1.6 m apart on a 1 m sensor spacing
+    assert est.samples_refused == 1 and est.filter.stats.updates == 0
+
+
+# --- the piston (known input) ---------------------------------------------------------------
+
+def test_piston_track_interpolates_extrapolates_and_clamps() -> None:
+    track = PistonTrack(RollEstimatorParams(max_extrapolation_s=0.02, piston_range_m=0.05))
+    assert track.position_at(NS) == 0.0
+    track.offer_state(NS, 0.010, 0.5)
+    track.offer_state(NS + 10 * MS, 0.020, 0.5)
+    assert track.position_at(NS + 5 * MS) == pytest.approx(0.015)
+    assert track.position_at(NS - 5 * MS) == pytest.approx(0.010)          # held before
+    assert track.position_at(NS + 20 * MS) == pytest.approx(0.025)         # 0.5 m/s x 10 ms
+    assert track.position_at(NS + 500 * MS) == pytest.approx(0.030)        # at most 20 ms
+    track.offer_state(NS + 20 * MS, 0.045, 5.0)
+    assert track.position_at(NS + 40 * MS) == 0.05                          # clamped
+    with pytest.raises(SampleError):
+        track.offer_state(NS + 30 * MS, 0.06)
+    cmd = PistonTrack(RollEstimatorParams(piston_speed_source='command'))
+    cmd.offer_state(NS, 0.0, 1.0)
+    cmd.offer_motor_command(2.0 * math.pi * 10.0)                          # 10 rev/s
+    assert cmd.position_at(NS + 10 * MS) == pytest.approx(0.005 * 10.0 * 0.01)
+
+
+# --- on the simulated rig -------------------------------------------------------------------
+
+def run_rig(plant: TransferFunction, params: RollEstimatorParams, seconds: float,
+            drop_at_s: float | None = None, command=None, actuator_states: bool = True,
+            seed: int = 1) -> dict[str, np.ndarray]:
+    """The rig (default parameters, LVDT seed ``seed``) feeding the estimator at 200 Hz."""
+    sp = SimRigParams()
+    sp = replace(sp, lvdt=replace(sp.lvdt, seed=seed))
+    rig = RigSimulator(sp, plant)
+    rig.t_ns = NS
+    est = RollEstimator(params, plant)
+    lv = sp.lvdt
+    rows = []
+    for k in range(int(seconds * sp.publish_rate_hz)):
+        if drop_at_s is not None and k == int(drop_at_s * sp.publish_rate_hz):
+            rig.start_drop('step')
+        for _ in range(sp.steps_per_publish):
+            if command is not None:
+                rig.offer_command(command(rig.t_ns / NS), rig.t_ns)
+            rig.step(1)
+        out = rig.outputs()
+        if actuator_states:
+            est.offer_actuator_state(out.t_ns, out.piston_m, out.piston_speed_m_s)
+        est.offer_displacement('left', out.t_ns, (out.lvdt_left_v - lv.offset_v) /
+                               lv.sensitivity_v_per_m)
+        (e,) = est.offer_displacement('right', out.t_ns, (out.lvdt_right_v - lv.offset_v) /
+                                      lv.sensitivity_v_per_m)
+        rows.append(((out.t_ns - NS) / NS, out.roll_rad, out.roll_rate_rad_s, e.measured_roll_rad,
+                     e.roll_rad, e.roll_rate_rad_s, e.disturbance_nm, e.valid,
+                     out.his_moment_nm))
+    a = np.array(rows, dtype=float)
+    names = ('t', 'roll', 'rate', 'measured', 'filtered', 'filtered_rate', 'd', 'valid', 'his')
+    res = {n: a[:, i] for i, n in enumerate(names)}
+    res['drop_nm'] = np.array(rig.drop_moment_nm)
+    res['jumps'] = np.array(est.filter.stats.jumps)
+    res['resets'] = np.array(est.filter.stats.total_resets)
+    return res
+
+
+@pytest.mark.parametrize('seed', [1, 2])
+def test_drop_test_filtered_roll_beats_the_raw_measurement(plant: TransferFunction,
+                                                           seed: int) -> None:
+    r = run_rig(plant, RollEstimatorParams(), 6.0, drop_at_s=1.0, seed=seed)
+    warm = slice(100, None)   # from 0.5 s: after the warm-up
+    err_raw = np.sqrt(np.mean((r['measured'] - r['roll'])[warm] ** 2))
+    err_filt = np.sqrt(np.mean((r['filtered'] - r['roll'])[warm] ** 2))
+    assert err_raw == pytest.approx(RollEstimatorParams().measurement_noise_rad, rel=0.1)
+    assert err_filt < 0.85 * err_raw
+    # Roll rate: far better than differencing the measurement.
+    fd = np.diff(r['measured']) / np.diff(r['t'])
+    err_fd = np.sqrt(np.mean((fd - r['rate'][1:])[warm] ** 2))
+    err_rate = np.sqrt(np.mean((r['filtered_rate'] - r['rate'])[warm] ** 2))
+    assert err_rate < 0.3 * err_fd
+    # The disturbance estimate converges to the applied step.
+    tail = r['t'] > r['t'][-1] - 2.0
+    assert np.mean(r['d'][tail]) == pytest.approx(float(r['drop_nm']), rel=0.03)
+    assert np.mean(r['d'][(r['t'] > 1.5) & (r['t'] < 1.95)]) > 0.9 * float(r['drop_nm'])
+    assert np.all(r['valid'][10:] == 1.0)
+    assert int(r['jumps']) == 1 and int(r['resets']) == 0   # the drop, seen as one jump
+
+
+def test_the_actuator_moment_is_a_known_input(plant: TransferFunction) -> None:
+    def command(t_s: float) -> float:   # the motor swings the piston +/- 12 mm
+        return 30.0 if (t_s % 1.0) < 0.5 else -30.0
+
+    with_input = run_rig(plant, RollEstimatorParams(), 4.0, command=command)
+    without = run_rig(plant, RollEstimatorParams(), 4.0, command=command,
+                      actuator_states=False)
+    assert np.max(np.abs(with_input['his'])) > 10.0
+    late = slice(200, None)
+    d_with = np.sqrt(np.mean(with_input['d'][late] ** 2))
+    d_without = np.sqrt(np.mean(without['d'][late] ** 2))
+    assert d_with < 1.5                     # no disturbance applied: d stays near 0
+    assert d_without > 5.0 * d_with         # without the input, d has to soak up g x_a
+    err = np.sqrt(np.mean((with_input['filtered'] - with_input['roll'])[late] ** 2))
+    err_raw = np.sqrt(np.mean((with_input['measured'] - with_input['roll'])[late] ** 2))
+    assert err < err_raw
+
+
+def test_without_disturbance_state(plant: TransferFunction) -> None:
+    params = RollEstimatorParams(estimate_disturbance=False, process_noise_nm_sqrt_s=5.0)
+    r = run_rig(plant, params, 3.0, drop_at_s=1.0)
+    f = RollKalmanFilter(params, plant)
+    assert f.state_names == ('x1', 'x2') and f.n_x == 2
+    assert np.all(r['d'] == 0.0)
+    err_raw = np.sqrt(np.mean((r['measured'] - r['roll'])[100:] ** 2))
+    err_filt = np.sqrt(np.mean((r['filtered'] - r['roll'])[100:] ** 2))
+    assert err_filt < err_raw
