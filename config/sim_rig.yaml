@@ -40,3 +40,4 @@ sim_rig:
       target_peak_deg: 4.56            # the paper's passive drop-test peak
       moment_nm: 0.0                   # 0: sized from target_peak_deg
       release_angle_deg: 4.56
+      hold_s: 1.0                      # release: held at the angle this long, then let go

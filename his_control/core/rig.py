@@ -75,6 +75,8 @@ class DropParams(Params):
                              'target_peak_deg', lo=-1e6, hi=1e6)
     release_angle_deg: float = param(4.56, 'release mode: roll angle held before release',
                                      lo=-45.0, hi=45.0)
+    hold_s: float = param(1.0, 'release mode: the frame is held at the angle (the crane) '
+                          'this long before it is let go', lo=0.0, hi=60.0)
 
 
 @dataclass(frozen=True)
@@ -240,6 +242,7 @@ class RigSimulator:
         self.x = np.zeros(self.ss.n_states)
         self.scenario_moment_nm = 0.0
         self.drop_start_ns: int | None = None
+        self._hold: np.ndarray | None = None
         self.command_gate.clear()
         self.disturbance_gate.clear()
         rng = np.random.default_rng(self.params.lvdt.seed)
@@ -256,19 +259,33 @@ class RigSimulator:
         self.lvdt_right.set_fault(right)
 
     def start_drop(self, mode: str | None = None) -> float:
-        """Start a drop test now; returns the moment (step) or angle (release, rad) used."""
+        """Start a drop test; returns the moment (step, N·m) or the angle (release, rad).
+
+        Step: the moment applies from now (``drop_start_ns`` = now). Release: the crane lifts
+        the frame to the angle at once and holds it there, at rest, for ``drop.hold_s``; the
+        drop is the instant it lets go (``drop_start_ns`` = now + hold).
+        """
         mode = mode or self.params.drop.mode
-        self.drop_start_ns = self.t_ns
         if mode == 'step':
+            self.drop_start_ns = self.t_ns
             self.scenario_moment_nm = self.drop_moment_nm
             return self.drop_moment_nm
         if mode == 'release':
             angle = math.radians(self.params.drop.release_angle_deg)
             self.scenario_moment_nm = 0.0
-            self.x[:self._n] = 0.0
-            self.x[0] = angle
+            self._hold = np.zeros(self._n)
+            self._hold[0] = angle
+            self.x[:self._n] = self._hold
+            self.drop_start_ns = self.t_ns + int(round(self.params.drop.hold_s * NS))
+            if self.drop_start_ns <= self.t_ns:
+                self._hold = None
             return angle
         raise ConfigError(f'drop mode {mode!r}: must be one of {", ".join(DROP_MODES)}')
+
+    @property
+    def drop_active(self) -> bool:
+        """True from the drop instant on (the step applied, or the frame let go)."""
+        return self.drop_start_ns is not None and self.t_ns >= self.drop_start_ns
 
     def offer_command(self, speed_rad_s: float, stamp_ns: int) -> None:
         """A motor speed command; SampleError (and ignored) when non-finite or stale."""
@@ -290,12 +307,18 @@ class RigSimulator:
             d = self.disturbance_gate.current(self.t_ns) + self.scenario_moment_nm
             self._u, self._d = u, d
             self.x = self._phi @ self.x + self._gam @ np.array([d, u])
+            self.t_ns += self.dt_ns
+            if self._hold is not None:
+                # Held by the crane: the frame stays at the angle, at rest, until let go.
+                if self.drop_start_ns is not None and self.t_ns <= self.drop_start_ns:
+                    self.x[:self._n] = self._hold
+                else:
+                    self._hold = None
             xa = self.x[k_a]
             if xa > lim or xa < -lim:
                 self.x[k_a] = lim if xa > 0 else -lim
                 if self.x[k_m] * xa > 0.0:
                     self.x[k_m] = 0.0
-            self.t_ns += self.dt_ns
 
     def roll_rad(self) -> float:
         """True roll angle now (rad)."""

@@ -120,9 +120,10 @@ class SimRigNode(Node):
             res.success, res.message = False, str(exc)
             return res
         res.success = True
-        res.message = (f'step drop: {value:.3f} N*m from t={self.rig.t_ns / 1e9:.3f} s'
-                       if mode == 'step' else
-                       f'release from {math.degrees(value):.3f} deg at t={self.rig.t_ns / 1e9:.3f} s')
+        t_drop = self.rig.drop_start_ns / 1e9
+        res.message = (f'step drop: {value:.3f} N*m from t={t_drop:.3f} s' if mode == 'step'
+                       else f'release: held at {math.degrees(value):.3f} deg, let go at '
+                       f't={t_drop:.3f} s')
         self.get_logger().info(res.message)
         return res
 
@@ -175,11 +176,13 @@ class SimRigNode(Node):
             pub.publish(msg)
         self.pub_truth.publish(joint_state(
             out.t_ns, ['roll', 'his_piston', 'his_motor', 'roll_actuator', 'lvdt_left',
-                       'lvdt_right'],
-            [out.roll_rad, out.piston_m, out.motor_angle_rad, 0.0, out.z_left_m, out.z_right_m],
-            [out.roll_rate_rad_s, out.piston_speed_m_s, out.motor_speed_rad_s, 0.0, 0.0, 0.0],
+                       'lvdt_right', 'drop'],
+            [out.roll_rad, out.piston_m, out.motor_angle_rad, 0.0, out.z_left_m, out.z_right_m,
+             1.0 if self.rig.drop_active else 0.0],
+            [out.roll_rate_rad_s, out.piston_speed_m_s, out.motor_speed_rad_s, 0.0, 0.0, 0.0,
+             0.0],
             [out.disturbance_nm - out.his_moment_nm, out.his_moment_nm,
-             out.motor_command_rad_s, out.disturbance_nm, 0.0, 0.0]))
+             out.motor_command_rad_s, out.disturbance_nm, 0.0, 0.0, 0.0]))
         self._published += 1
 
     def _on_diagnostics(self) -> None:

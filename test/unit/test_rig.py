@@ -57,8 +57,9 @@ def test_rig_roll_matches_scipy_for_the_drop(t0_si: TransferFunction) -> None:
 
 
 def test_release_drop_settles_in_paper_time(t0_si: TransferFunction) -> None:
-    rig = RigSimulator(SimRigParams(), t0_si)
+    rig = RigSimulator(from_flat(SimRigParams, {'drop.hold_s': 0.0}), t0_si)
     angle = rig.start_drop('release')
+    assert rig.drop_active
     roll = np.r_[angle, run(rig, 10.0)]
     t = np.arange(roll.size) / 1000.0
     m = response_metrics(t, roll, final=0.0)
@@ -146,8 +147,23 @@ def test_unstable_plant_is_refused() -> None:
         RigSimulator(SimRigParams(), TransferFunction.from_coefficients([1.0], [1.0, -1.0, 4.0]))
 
 
+def test_release_holds_then_lets_go(t0_si: TransferFunction) -> None:
+    rig = RigSimulator(from_flat(SimRigParams, {'drop.hold_s': 0.5}), t0_si)
+    start = rig.t_ns
+    angle = rig.start_drop('release')
+    held = run(rig, 0.499)
+    assert np.all(held == angle) and not rig.drop_active
+    assert rig.drop_start_ns == start + NS // 2
+    free = run(rig, 1.0)
+    assert rig.drop_active and free[-1] < angle
+    # the free response after the hold is the zero-rate response from the angle
+    ref = RigSimulator(from_flat(SimRigParams, {'drop.hold_s': 0.0}), t0_si)
+    ref.start_drop('release')
+    np.testing.assert_allclose(free[1:], run(ref, 1.0)[:-1], atol=1e-12)
+
+
 def test_lvdt_voltages_give_back_the_roll(t0_si: TransferFunction) -> None:
-    p = from_flat(SimRigParams, {'lvdt.noise_std_v': 0.0})
+    p = from_flat(SimRigParams, {'lvdt.noise_std_v': 0.0, 'drop.hold_s': 0.0})
     rig = RigSimulator(p, t0_si)
     rig.start_drop('release')
     out = rig.outputs()
