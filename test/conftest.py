@@ -1,28 +1,28 @@
 """Shared test helpers: a fresh rclpy context per test on its own domain, spin_until."""
 from __future__ import annotations
 
-import itertools
-import os
 import time
 from typing import Callable, Iterator
 
 import pytest
 
-_domains = itertools.count()
-
-
-def unique_domain_id() -> int:
-    """A domain id no other test of this run (nor, likely, a parallel run) uses."""
-    return 1 + (os.getpid() * 7 + next(_domains)) % 100
+from his_control.domains import DomainClaim, claim_domain
 
 
 @pytest.fixture
-def ros_context() -> Iterator[object]:
+def domain() -> Iterator[DomainClaim]:
+    """A ROS domain id no other his_control process on this machine uses meanwhile."""
+    with claim_domain() as claim:
+        yield claim
+
+
+@pytest.fixture
+def ros_context(domain: DomainClaim) -> Iterator[object]:
     """An initialised rclpy Context on a private domain, shut down after the test."""
     import rclpy
     from rclpy.context import Context
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=unique_domain_id())
+    rclpy.init(context=ctx, domain_id=domain.domain_id)
     try:
         yield ctx
     finally:

@@ -178,5 +178,5 @@ def drop_result(trace: DropTrace, mode: str, band_abs_deg: float | None = None) 
     err = trace.roll_estimate_rad[ok] - trace.roll_rad[ok]
     return DropResult(trace.label, m, float(np.max(np.abs(trace.piston_m))),
                       float(np.max(np.abs(trace.motor_speed_rad_s))),
-                      float(np.max(trace.p_max_pa)),
+                      float(np.nanmax(trace.p_max_pa)),
                       float(np.sqrt(np.mean(err ** 2))) if err.size else math.nan)

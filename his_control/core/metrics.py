@@ -1,6 +1,7 @@
 """Response metrics: peak, settling time, final value (drop tests, step responses)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,13 +14,18 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ResponseMetrics:
-    """Peak |y| and when, the final value used, the 2 % settling time (None: not settled)."""
+    """Peak |y| and when, the final value used, the 2 % settling time (None: not settled).
+
+    ``band`` is the half-width of the settling band in the units of y; ``band_fraction`` that
+    band as a fraction of the event size.
+    """
 
     peak: float
     peak_time_s: float
     final: float
     settling_time_s: float | None
     band_fraction: float
+    band: float
 
 
 def settling_time(t_s: FloatArray, y: FloatArray, final: float, reference: float,
@@ -69,12 +75,12 @@ def response_metrics(t_s: FloatArray, y: FloatArray, final: float | None = None,
         initial = float(y[0])
     k = int(np.argmax(np.abs(y)))
     t_rel = t_s - t_s[0]
+    size = max(abs(initial - final), float(np.max(np.abs(y - final))))
     if band_abs is not None:
-        settle = settling_time(t_rel, y, final, band_abs, 1.0)
-        band_fraction = band_abs / max(abs(initial - final), float(np.max(np.abs(y - final))),
-                                       1e-300)
+        band = band_abs
+        band_fraction = band_abs / size if size > 0.0 else math.inf
     else:
-        ref = max(abs(initial - final), float(np.max(np.abs(y - final))))
-        settle = settling_time(t_rel, y, final, ref, band_fraction)
+        band = band_fraction * size
+    settle = settling_time(t_rel, y, final, band, 1.0)
     return ResponseMetrics(float(abs(y[k])), float(t_rel[k]), float(final), settle,
-                           band_fraction)
+                           band_fraction, band)

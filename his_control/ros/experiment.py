@@ -1,24 +1,25 @@
-"""``his_experiment``: the main job on the simulated rig, through the real node graph.
+"""``his_experiment``: the paper's experiment on the simulated rig, through the node graph.
 
-Stage by stage (each one says what it waits for):
- 1. start ``sim_rig`` as its own process (sim time, faster than real time by default);
- 2. passive drop test, step mode: a sudden roll moment sized for the paper's 4.56 deg peak;
- 3. passive drop test, release mode: let go from a held roll angle;
- 4. print the results beside the paper's figures and write them to the report folder.
+Stage by stage (each says what it waits for):
+ 1. start the graph as separate processes, as a launch file would: ``sim_rig`` (sim time on
+    ``/clock``, faster than real time by default), ``lvdt_left``, ``lvdt_right``,
+    ``roll_estimator``, ``lqr_controller`` (managed node, autostarted, passive);
+ 2. drop tests, step and release, each passive, moderate and aggressive: the job switches the
+    controller's mode and preset through its parameters, resets the rig, starts the drop
+    through the rig's service and records the topics;
+ 3. the report: a table of this run's numbers beside the paper's, and the figures.
 
-Later capabilities (estimator, controller, identification) join this job as they land.
 Ctrl-C stops every child process; a failed stage exits non-zero with the reason.
 """
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import rclpy
@@ -27,16 +28,21 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from sensor_msgs.msg import JointState
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import FluidPressure, JointState
 from std_srvs.srv import Trigger
 
-from his_control import __version__
-from his_control.core.metrics import ResponseMetrics, response_metrics
+from his_control.analysis.experiment_report import DropRun, write_report
+from his_control.core.closed_loop import DropTrace
 from his_control.resources import config_path
-from his_control.ros.graph import Graph, free_domain_id
-from his_control.ros.msgs import STATE_QOS, stamp_to_ns
+from his_control.domains import claim_domain
+from his_control.ros.graph import Graph
+from his_control.ros.msgs import stamp_to_ns
 
-PAPER = {'step_peak_deg': 4.56, 'release_settling_s': 5.0}
+NS = 1_000_000_000
+#: (label, controller mode, preset) of the drop runs, in order
+RUNS = (('passive', 'passive', 'moderate'), ('moderate', 'active', 'moderate'),
+        ('aggressive', 'active', 'aggressive'))
 
 
 class StageError(RuntimeError):
@@ -44,54 +50,99 @@ class StageError(RuntimeError):
 
 
 @dataclass
-class DropRun:
-    """One recorded drop test: time from the drop (s), roll (deg), and its metrics."""
+class Recording:
+    """What the job's own node heard, per topic: (stamp ns, values...)."""
 
-    label: str
-    t_s: np.ndarray
-    roll_deg: np.ndarray
-    metrics: ResponseMetrics
+    truth: list[tuple[float, ...]] = field(default_factory=list)
+    estimate: list[tuple[float, ...]] = field(default_factory=list)
+    command: list[tuple[float, ...]] = field(default_factory=list)
+    pressure: dict[str, list[tuple[float, ...]]] = field(
+        default_factory=lambda: {'p1': [], 'p2': []})
+
+    def clear(self) -> None:
+        self.truth.clear()
+        self.estimate.clear()
+        self.command.clear()
+        for v in self.pressure.values():
+            v.clear()
 
 
 class Operator:
-    """The job's own node: calls the rig's services and records its ground truth."""
+    """The job's node: calls services and sets parameters of the graph, records topics."""
 
-    def __init__(self, ctx: Context) -> None:
+    def __init__(self, ctx: Context, graph: Graph) -> None:
+        self.graph = graph
         self.node = Node('his_experiment', context=ctx)
         self.executor = SingleThreadedExecutor(context=ctx)
         self.executor.add_node(self.node)
-        self.truth: list[tuple[int, float]] = []
-        self.node.create_subscription(JointState, 'sim/truth', self._on_truth, STATE_QOS)
+        self.rec = Recording()
+        sub = self.node.create_subscription
+        # A deep queue: the job records every sample even when it is busy for a moment.
+        qos = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+        sub(JointState, 'sim/truth', self._on_truth, qos)
+        sub(JointState, 'roll/estimate', self._on_estimate, qos)
+        sub(JointState, 'actuator/speed_cmd', self._on_command, qos)
+        for name in ('p1', 'p2'):
+            sub(FluidPressure, f'his/pressure/{name}', self._pressure(name), qos)
         self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
         self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
-        self.params = AsyncParameterClient(self.node, 'sim_rig')
+        self.params = {name: AsyncParameterClient(self.node, name)
+                       for name in ('sim_rig', 'lqr_controller')}
 
     def _on_truth(self, msg: JointState) -> None:
-        self.truth.append((stamp_to_ns(msg.header.stamp), float(msg.position[0])))
+        p, v = msg.position, msg.velocity
+        # roll, piston, motor speed, drop flag
+        self.rec.truth.append((stamp_to_ns(msg.header.stamp), p[0], p[1], v[2], p[6]))
 
-    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float,
-             graph: Graph) -> None:
+    def _on_estimate(self, msg: JointState) -> None:
+        self.rec.estimate.append((stamp_to_ns(msg.header.stamp), msg.position[0],
+                                  msg.position[1]))
+
+    def _on_command(self, msg: JointState) -> None:
+        self.rec.command.append((stamp_to_ns(msg.header.stamp), msg.velocity[0]))
+
+    def _pressure(self, name: str) -> Callable[[FluidPressure], None]:
+        def callback(msg: FluidPressure) -> None:
+            self.rec.pressure[name].append((stamp_to_ns(msg.header.stamp),
+                                            msg.fluid_pressure))
+        return callback
+
+    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Spin until ``predicate()``; StageError naming ``what`` after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         while not predicate():
             if time.monotonic() > deadline:
                 raise StageError(f'timed out after {timeout_s:.0f} s waiting for {what}')
-            graph.check_alive()
-            self.executor.spin_once(timeout_sec=0.05)
+            self.graph.check_alive()
+            self.executor.spin_once(timeout_sec=0.02)
 
-    def trigger(self, client: object, graph: Graph) -> str:
-        future = client.call_async(Trigger.Request())  # type: ignore[attr-defined]
-        self.wait(f'service {client.srv_name}', future.done, 10.0, graph)  # type: ignore
+    def trigger(self, client: Any) -> str:
+        """Call a Trigger service; StageError if it refuses."""
+        future = client.call_async(Trigger.Request())
+        self.wait(f'service {client.srv_name}', future.done, 10.0)
         res = future.result()
         if not res.success:
-            raise StageError(f'{client.srv_name} refused: {res.message}')  # type: ignore
+            raise StageError(f'{client.srv_name} refused: {res.message}')
         return str(res.message)
 
-    def set_param(self, name: str, value: object, graph: Graph) -> None:
-        future = self.params.set_parameters([Parameter(name, value=value)])
-        self.wait(f'parameter {name} on sim_rig', future.done, 10.0, graph)
-        result = future.result().results[0]
+    def set_params(self, node: str, values: dict[str, object]) -> None:
+        """Set parameters of ``node`` atomically; StageError with its reason if refused."""
+        client = self.params[node]
+        future = client.set_parameters_atomically(
+            [Parameter(k, value=v) for k, v in values.items()])
+        self.wait(f'parameters {list(values)} on {node}', future.done, 10.0)
+        result = future.result().result
         if not result.successful:
-            raise StageError(f'sim_rig refused {name}={value!r}: {result.reason}')
+            raise StageError(f'{node} refused {values}: {result.reason}')
+
+    def rig_time_ns(self) -> int:
+        """The newest rig time heard."""
+        return int(self.rec.truth[-1][0]) if self.rec.truth else 0
+
+    def wait_rig_time(self, what: str, t_ns: int, rtf: float) -> None:
+        """Wait until the rig's time passes ``t_ns``."""
+        span = max(0.0, (t_ns - self.rig_time_ns()) / NS)
+        self.wait(what, lambda: self.rig_time_ns() >= t_ns, span / rtf * 4 + 30)
 
     def close(self) -> None:
         self.executor.remove_node(self.node)
@@ -103,51 +154,64 @@ def _progress(msg: str) -> None:
     print(f'[his_experiment] {msg}', flush=True)
 
 
-def run_drop(op: Operator, graph: Graph, mode: str, duration_s: float, rtf: float) -> DropRun:
-    """Reset the rig, start a drop in ``mode``, record ``duration_s`` of sim time."""
-    op.set_param('drop.mode', mode, graph)
-    op.trigger(op.reset, graph)
-    op.truth.clear()
-    op.wait('ground truth from sim_rig', lambda: len(op.truth) > 5, 20.0, graph)
-    msg = op.trigger(op.drop, graph)
-    t0 = op.truth[-1][0]
-    _progress(f'{msg}; recording {duration_s:.0f} s of rig time '
-              f'(about {duration_s / rtf:.0f} s)')
-    op.wait(f'{duration_s:.0f} s of rig time after the {mode} drop',
-            lambda: op.truth[-1][0] - t0 >= duration_s * 1e9, duration_s / rtf * 3 + 30, graph)
-    # t0 is the last sample before the drop, within one publish period of it.
-    data = np.array([(t, r) for t, r in op.truth if t > t0])
-    t_s = (data[:, 0] - t0) / 1e9
-    roll = np.degrees(data[:, 1])
-    metrics = response_metrics(t_s, roll, initial=0.0 if mode == 'step' else None,
-                               final=0.0 if mode == 'release' else None)
-    return DropRun(f'passive, {mode}', t_s, roll, metrics)
+def start_graph(graph: Graph, rtf: float) -> None:
+    """Start the five node processes with their config files."""
+    sim_time = rtf != 1.0
+    common = {'use_sim_time': sim_time}
+    graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
+                params={'publish_clock': sim_time, 'real_time_factor': rtf})
+    for side in ('left', 'right'):
+        graph.start('lvdt_driver', name=f'lvdt_{side}',
+                    params_files=[config_path('lvdt_driver.yaml')],
+                    params={**common, 'side': side})
+    graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
+                params=common)
+    graph.start('lqr_controller', params_files=[config_path('lqr_controller.yaml')],
+                params={**common, 'autostart': True, 'mode': 'passive'})
 
 
-def write_report(out: Path, runs: list[DropRun]) -> Path:
-    """CSV traces and a Markdown table of this run beside the paper's figures."""
-    out.mkdir(parents=True, exist_ok=True)
-    for run in runs:
-        with open(out / f'drop_{run.label.replace(", ", "_")}.csv', 'w', newline='') as f:
-            w = csv.writer(f)
-            w.writerow(['t_s', 'roll_deg'])
-            w.writerows(zip(run.t_s.round(6), run.roll_deg.round(6)))
-    lines = [f'# his_control drop tests on the simulated rig (version {__version__})', '',
-             '| run | peak roll (deg) | paper | 2 % settling (s) | paper | final (deg) |',
-             '|---|---|---|---|---|---|']
-    for run in runs:
-        m = run.metrics
-        settle = f'{m.settling_time_s:.2f}' if m.settling_time_s is not None else 'not settled'
-        paper_peak = f'{PAPER["step_peak_deg"]:.2f}' if 'step' in run.label else '(start angle)'
-        paper_settle = f'{PAPER["release_settling_s"]:.1f}'
-        lines.append(f'| {run.label} | {m.peak:.3f} | {paper_peak} | {settle} | '
-                     f'{paper_settle} | {m.final:.3f} |')
-    lines += ['', 'Settling: the roll stays within 2 % of the event size (the larger of '
-              '|initial - final| and the largest excursion) around the final value: for the '
-              'step, 2 % of the final roll; for the release, 2 % of the initial angle.']
-    path = out / 'README.md'
-    path.write_text('\n'.join(lines) + '\n')
-    return path
+def run_drop(op: Operator, label: str, mode: str, ctrl_mode: str, preset: str,
+             duration_s: float, rtf: float) -> DropTrace:
+    """One drop test through the graph; the trace from the drop instant."""
+    op.set_params('lqr_controller', {'mode': 'passive', 'design.preset': preset})
+    op.set_params('sim_rig', {'drop.mode': mode})
+    op.trigger(op.reset)
+    t_reset = op.rig_time_ns()
+    op.wait_rig_time('the rig and the estimate to settle after a reset', t_reset + NS, rtf)
+    if mode == 'step' and ctrl_mode == 'active':
+        op.set_params('lqr_controller', {'mode': 'active'})
+    op.rec.clear()
+    msg = op.trigger(op.drop)
+    op.wait('the drop instant in sim/truth', lambda: any(r[4] > 0.5 for r in op.rec.truth),
+            30.0)
+    if mode == 'release' and ctrl_mode == 'active':
+        # Engage at the release: held by the crane, an active loop winds its integral up.
+        op.set_params('lqr_controller', {'mode': 'active'})
+    t0 = next(r[0] for r in op.rec.truth if r[4] > 0.5)
+    _progress(f'  {label}: {msg}; recording {duration_s:.0f} s of rig time')
+    op.wait_rig_time(f'{duration_s:.0f} s of rig time after the {label} {mode} drop',
+                     int(t0 + duration_s * NS), rtf)
+    return _trace(op.rec, label, t0, mode)
+
+
+def _trace(rec: Recording, label: str, t0: float, mode: str) -> DropTrace:
+    truth = np.array([r for r in rec.truth if r[0] >= t0])
+    t = truth[:, 0]
+
+    def on_truth_times(rows: list[tuple[float, ...]], col: int) -> np.ndarray:
+        if not rows:
+            return np.full(t.size, math.nan)
+        a = np.array(rows)
+        order = np.argsort(a[:, 0], kind='stable')
+        return np.interp(t, a[order, 0], a[order, col], left=math.nan, right=math.nan)
+
+    p = np.fmax(on_truth_times(rec.pressure['p1'], 1), on_truth_times(rec.pressure['p2'], 1))
+    p = np.where(np.isfinite(p), p, np.nanmax(p) if np.any(np.isfinite(p)) else math.nan)
+    est_valid = on_truth_times(rec.estimate, 2)
+    est = np.where(est_valid > 0.5, on_truth_times(rec.estimate, 1), math.nan)
+    drop_value = float(truth[0, 1]) if mode == 'release' else math.nan
+    return DropTrace(label, (t - t0) / NS, truth[:, 1], est, on_truth_times(rec.command, 1),
+                     truth[:, 2], truth[:, 3], p, drop_value)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,43 +219,58 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='his_experiment', description=__doc__.split('\n')[0])
     parser.add_argument('--real-time', action='store_true',
                         help='run the rig in real time (default: sim time, faster)')
-    parser.add_argument('--speed', type=float, default=5.0,
-                        help='real-time factor of the simulated rig (default 5)')
-    parser.add_argument('--duration', type=float, default=12.0,
-                        help='rig seconds recorded after each drop (default 12)')
+    parser.add_argument('--speed', type=float, default=2.0,
+                        help='real-time factor of the simulated rig (default 2)')
+    parser.add_argument('--duration', type=float, default=8.0,
+                        help='rig seconds recorded after each drop (default 8)')
+    parser.add_argument('--modes', default='step,release',
+                        help='drop modes to run, comma separated (default step,release)')
     parser.add_argument('--out', type=Path, default=Path('report'),
                         help='report folder (default ./report)')
     parser.add_argument('--domain', type=int, default=None,
                         help='ROS_DOMAIN_ID for the graph (default: derived from the pid)')
     args = parser.parse_args(argv)
-    if args.duration <= 0 or not math.isfinite(args.duration):
+    if not (args.duration > 0 and math.isfinite(args.duration)):
         parser.error('--duration must be a positive number of seconds')
-    if not (0.1 <= args.speed <= 100):
-        parser.error('--speed must be between 0.1 and 100')
+    if not (0.1 <= args.speed <= 20):
+        parser.error('--speed must be between 0.1 and 20')
+    modes = [m.strip() for m in args.modes.split(',') if m.strip()]
+    if not modes or any(m not in ('step', 'release') for m in modes):
+        parser.error('--modes takes step and/or release')
     rtf = 1.0 if args.real_time else args.speed
-    domain = args.domain if args.domain is not None else free_domain_id()
+    claim = claim_domain(preferred=args.domain)
+    domain = claim.domain_id
+    if args.domain is not None and domain != args.domain:
+        parser.error(f'--domain {args.domain} is in use by another his_control process')
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     op = None
+    started = time.monotonic()
     try:
         with Graph(domain, args.out / 'logs') as graph:
-            _progress(f'stage 1/4: starting sim_rig (domain {domain}, '
+            _progress(f'stage 1/3: starting the graph (domain {domain}, '
                       f'{"real time" if rtf == 1.0 else f"sim time x{rtf:g}"})')
-            rig_params: dict[str, object] = {'publish_clock': rtf != 1.0,
-                                             'real_time_factor': rtf}
-            graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
-                        params=rig_params)
-            op = Operator(ctx)
-            op.wait('sim_rig services', lambda: op.drop.service_is_ready()
-                    and op.params.services_are_ready(), 30.0, graph)
-            _progress('stage 2/4: passive drop test, step of roll moment')
-            runs = [run_drop(op, graph, 'step', args.duration, rtf)]
-            _progress('stage 3/4: passive drop test, release from a held angle')
-            runs.append(run_drop(op, graph, 'release', args.duration, rtf))
-            _progress('stage 4/4: report')
+            start_graph(graph, rtf)
+            op = Operator(ctx, graph)
+            op.wait('sim_rig services and parameters',
+                    lambda: op.drop.service_is_ready()
+                    and all(c.services_are_ready() for c in op.params.values()), 60.0)
+            op.wait('a valid roll estimate', lambda: bool(op.rec.estimate)
+                    and op.rec.estimate[-1][2] > 0.5, 60.0)
+            runs: list[DropRun] = []
+            total = len(modes) * len(RUNS)
+            per_run = (args.duration + 1.5) / rtf
+            for mode in modes:
+                for label, ctrl_mode, preset in RUNS:
+                    n = len(runs) + 1
+                    _progress(f'stage 2/3: drop test {n}/{total}: {mode}, {label} '
+                              f'(about {per_run * (total - n + 1):.0f} s left)')
+                    trace = run_drop(op, label, mode, ctrl_mode, preset, args.duration, rtf)
+                    runs.append(DropRun(mode, trace))
+            _progress('stage 3/3: report')
             path = write_report(args.out, runs)
             print(path.read_text(), flush=True)
-            _progress(f'report written to {path}')
+            _progress(f'report written to {path} in {time.monotonic() - started:.0f} s')
         return 0
     except KeyboardInterrupt:
         _progress('interrupted: every node stopped')
@@ -203,10 +282,9 @@ def main(argv: list[str] | None = None) -> int:
         if op is not None:
             op.close()
         rclpy.try_shutdown(context=ctx)
+        claim.release()
 
 
 def entry() -> None:
     """Console-script entry point."""
     sys.exit(main())
-
-

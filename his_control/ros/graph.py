@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Mapping, Sequence
 
+from his_control.domains import DomainClaim, claim_domain
+
 
 @dataclass
 class NodeProcess:
@@ -136,7 +138,11 @@ def _param_text(value: object) -> str:
     return repr(value)
 
 
-def free_domain_id(seed: int | None = None) -> int:
-    """A ROS domain id in 1..100 derived from the process id (parallel runs do not meet)."""
-    base = os.getpid() if seed is None else seed
-    return 1 + base % 100
+_HELD: list[DomainClaim] = []
+
+
+def free_domain_id() -> int:
+    """Claim a free domain id (his_control.domains) and hold it for this process's life."""
+    claim = claim_domain()
+    _HELD.append(claim)
+    return claim.domain_id

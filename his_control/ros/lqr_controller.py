@@ -7,9 +7,9 @@ With ``autostart: true`` it configures and activates itself (still in the config
 
 Subscribes ``roll/estimate`` (JointState: 'roll', 'estimate_valid', 'x1'..'xn') and
 ``actuator/state`` (JointState 'his_piston' position, m). Publishes ``actuator/speed_cmd``
-(JointState 'his_motor' velocity, rad/s), stamped with the stamp of the estimate it was
-computed from (so the rig's staleness check sees the age of the information), and
-``/diagnostics``. Service ``~/set_active`` (std_srvs/SetBool) switches the mode. A preset or
+(JointState 'his_motor' velocity, rad/s), stamped when it is issued (one time line for the
+regular commands and the watchdog's stops; the age of the estimate behind a command is the
+watchdog's business and is reported on ``/diagnostics``). Service ``~/set_active`` (std_srvs/SetBool) switches the mode. A preset or
 model change redesigns the gains and swaps them whole; a design that fails is refused.
 """
 from __future__ import annotations
@@ -43,6 +43,7 @@ class LqrControllerNode(LifecycleNode):
         self._last_cmd = Command(0.0, 'stale')
         self._state_index: dict[str, int] | None = None
         self._estimate_names: tuple[str, ...] = ()
+        self._age: list[float] = []           # estimate age at command time, s, per period
         self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.create_timer(1.0, self._on_diagnostics)
@@ -164,7 +165,9 @@ class LqrControllerNode(LifecycleNode):
             except IndexError:
                 valid, states = False, np.zeros(0)
             cmd = self.controller.on_estimate(stamp, bool(valid), states)
-        self._publish(cmd, stamp)
+        now = self.get_clock().now().nanoseconds
+        self._age.append((now - stamp) / 1e9)
+        self._publish(cmd, now)
 
     def _on_watchdog(self) -> None:
         if self.controller is None:
@@ -208,6 +211,11 @@ class LqrControllerNode(LifecycleNode):
                 'roll_integral_rad_s': f'{c.integral:.5f}',
                 'lifecycle_active': bool(self.pub_cmd is not None and
                                          self.pub_cmd.is_activated)}
+            if self._age:
+                ages = np.array(self._age)
+                values['estimate_age_median_ms'] = f'{1e3 * np.median(ages):.2f}'
+                values['estimate_age_max_ms'] = f'{1e3 * np.max(ages):.2f}'
+                self._age.clear()
             values.update(c.count)
             status = diag_status('lqr_controller', 'lqr_controller', level, message, values)
         arr.status.append(status)

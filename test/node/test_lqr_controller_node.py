@@ -129,3 +129,19 @@ def test_preset_change_redesigns_and_bad_values_are_refused(ros_context: Any,
         Parameter('design.q_diag', value=[1.0, 1.0, 1e3, 1e6])])
     assert res.successful
     assert abs(h.ctrl.controller.design.K[-1]) == pytest.approx(1000.0, rel=1e-6)
+
+
+def test_command_stamps_stay_monotonic_across_a_watchdog_stop(ros_context: Any,
+                                                              executor: Any) -> None:
+    """The rig refuses a command older than the one in force: after a watchdog stop the
+    regular commands must not carry older stamps, or the rig would ignore them."""
+    h = Harness(ros_context, executor, autostart=True, mode='active')
+    h.feed(0.2)
+    h.drain(0.2)                               # the watchdog stops the motor
+    assert h.cmds[-1][1] == 0.0
+    n_stop = len(h.cmds)
+    h.feed(0.2)
+    h.drain(0.02)
+    stamps = [t for t, _ in h.cmds]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+    assert any(abs(u) > 1.0 for _, u in h.cmds[n_stop:])   # the loop drives the motor again

@@ -1,0 +1,68 @@
+"""Claim a ROS domain id that no other his_control process on this machine is using.
+
+Each claim holds an exclusive ``flock`` on ``<lock dir>/domain_<id>.lock`` for as long as the
+claim lives (the lock dies with the process, so a crashed run frees its id). Tests, the
+experiment and benchmarks claim through here, so parallel runs never hear each other.
+Ids 1..230: Fast DDS's default port mapping (7400 + 250 * id) stays below 65535.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import tempfile
+from pathlib import Path
+
+FIRST_ID = 1
+LAST_ID = 230
+
+
+class DomainClaim:
+    """A claimed domain id; ``release()`` (or garbage collection) gives it back."""
+
+    def __init__(self, domain_id: int, fd: int) -> None:
+        self.domain_id = domain_id
+        self._fd: int | None = fd
+
+    def release(self) -> None:
+        """Give the id back."""
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> DomainClaim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __del__(self) -> None:
+        self.release()
+
+
+def lock_dir() -> Path:
+    """Where the lock files live (``$HIS_CONTROL_LOCK_DIR`` or the temp folder)."""
+    path = Path(os.environ.get('HIS_CONTROL_LOCK_DIR',
+                               Path(tempfile.gettempdir()) / 'his_control_domains'))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def claim_domain(preferred: int | None = None) -> DomainClaim:
+    """Claim ``preferred`` if free, else a free id in random order; RuntimeError if none."""
+    ids = list(range(FIRST_ID, LAST_ID + 1))
+    random.Random(os.getpid()).shuffle(ids)
+    if preferred is not None:
+        ids.remove(preferred) if preferred in ids else None
+        ids.insert(0, preferred)
+    folder = lock_dir()
+    for domain_id in ids:
+        fd = os.open(folder / f'domain_{domain_id}.lock', os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        return DomainClaim(domain_id, fd)
+    raise RuntimeError(f'no free ROS domain id in {FIRST_ID}..{LAST_ID}')
