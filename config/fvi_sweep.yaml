@@ -1,0 +1,44 @@
+# fvi_sweep: forced vibration identification (DESIGN.md section 5). SI units unless the name
+# says otherwise. Managed node: nothing moves until it is activated (or autostart: true).
+fvi_sweep:
+  ros__parameters:
+    excitation: stepped          # stepped (one sine per frequency) or multisine (all at once)
+    count: 20                    # frequencies (stepped) or lines (multisine), log-spaced
+    f_min_hz: 0.1                # the paper's band: 0.1-10 Hz
+    f_max_hz: 10.0
+    amplitude_nm: 5.0            # sine amplitude (stepped) / peak (multisine); T0: about
+                                 # 1.4 deg at the resonance step
+    settle_periods: 1.0          # stepped: wait at least this many periods after the ramp-in
+    settle_min_s: 8.0            # and at least this long (T0's transient: e^(-0.77 t))
+    measure_periods: 4           # whole periods measured (multisine: base periods)
+    measure_min_s: 2.0           # measure at least this long (periods rounded up)
+    ramp_periods: 2.0            # raised-cosine ramp in and out
+    ramp_max_s: 2.0              # a ramp lasts at most this long
+    sample_rate_hz: 200.0        # rate of the roll measurement (sim_rig publish_rate_hz)
+    publish_rate_hz: 200.0       # rate the moment is published at
+    roll_limit_deg: 6.0          # safety: |roll| beyond this aborts the sweep
+    abort_ramp_s: 0.5            # ... and the moment ramps to zero over this time
+    roll_timeout_s: 0.5          # abort when no roll measurement for this long
+    start_timeout_s: 10.0        # abort when no roll measurement arrives after activation
+    roll_topic: roll/measured    # the roll estimator's measurement
+    roll_type: vector3           # vector3 (Vector3Stamped vector.x) or joint_state
+    roll_joint: roll             # joint_state: the joint (sim/truth has 'roll')
+    input_source: commanded      # commanded (the published moment, held) or joint_state
+                                 # (a measured moment). With sim_rig use joint_state: the
+                                 # rig applies a command when it arrives, late in sim time
+                                 # and early when it falls behind real time
+    input_topic: sim/truth       # joint_state input: topic and joint of a measured moment
+    input_joint: roll_actuator   # (effort, N*m)
+    input_sampling: hold_before  # hold_before: each value held over the period before its
+                                 # stamp (sim_rig); point: samples of a smooth moment
+    model_units: si              # si (rad per N*m) or paper (deg per kN*m, like T0)
+    reference_model: ''          # e.g. models/paper_t0.yaml, drawn and compared
+    output_dir: bags/fvi         # results in <output_dir>/<YYYYmmdd_HHMMSS>/
+    autostart: false             # true: configure and activate at start-up
+    fit:
+      num_order: 1               # zeros
+      den_order: 2               # poles
+      error: complex             # complex (output error) or log (log-magnitude and phase)
+      weighting: uncertainty     # uncertainty (1/u), relative (1/|G|) or none
+      sk_iterations: 30
+      max_evaluations: 2000

@@ -1,0 +1,393 @@
+"""``his_fvi_analyze``: the FVI analysis path -- points, fit, model file, Bode plot, report.
+
+The ``fvi_sweep`` node calls :func:`write_results` when a sweep ends; this tool redoes the same
+from a saved run folder (``points.csv``, optionally ``raw.npz`` to re-estimate the points from
+the time series, and ``params.yaml``, the configuration that ran)::
+
+    his_fvi_analyze bags/fvi/20250101_120000 --units paper --reference models/paper_t0.yaml
+
+Files of a run folder:
+
+``points.csv``  one row per line: ``segment, f_hz, re, im, magnitude, phase_deg, std,
+                coherence, snr_db, input_amplitude, output_amplitude, periods, samples``;
+                the response in SI (rad per N·m), ``std`` its complex standard uncertainty
+``raw.npz``     stamps (ns) and values of the input (held command or measured moment, N·m),
+                the measured roll (rad), the commands, and the plan (windows, lines)
+``params.yaml`` the sweep's parameters (``fvi_sweep: ros__parameters:``)
+``model.yaml``  the identified model (project model format, fit metrics in the extra keys)
+``bode.png``    measured points with error bars, the fit, the reference model if any
+``report.md``   the fit, poles, and the comparison with the reference
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from his_control.core.errors import HisControlError, ModelError
+from his_control.core.frf import (UNITS, ExcitationPlan, FrfPoint, FviParams, FviSession,
+                                  Segment, Signal, estimate_segment)
+from his_control.core.model_io import INPUT_UNITS, OUTPUT_UNITS, PlantModel, dump_model, \
+    load_model
+from his_control.core.params import from_flat, load_node_yaml, to_flat
+from his_control.core.tf_fit import FitParams, FitResult, fit_tf
+from his_control.resources import config_path
+
+NODE = 'fvi_sweep'
+CSV_FIELDS = ('segment', 'f_hz', 're', 'im', 'magnitude', 'phase_deg', 'std', 'coherence',
+              'snr_db', 'input_amplitude', 'output_amplitude', 'periods', 'samples')
+#: Data units of points.csv and raw.npz.
+SI = ('N*m', 'rad')
+
+
+# --- points ----------------------------------------------------------------------------------
+
+def write_points_csv(path: str | Path, points: Sequence[FrfPoint]) -> None:
+    """One row per point, SI units, full float precision (repr)."""
+    with open(path, 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(CSV_FIELDS)
+        for p in points:
+            w.writerow([p.segment, repr(p.f_hz), repr(p.g.real), repr(p.g.imag),
+                        repr(p.magnitude), repr(p.phase_deg), repr(p.std), repr(p.coherence),
+                        repr(p.snr_db), repr(p.input_amplitude), repr(p.output_amplitude),
+                        p.periods, p.samples])
+
+
+def read_points_csv(path: str | Path) -> list[FrfPoint]:
+    """Read ``points.csv``; needs ``f_hz, re, im`` (``std`` etc. optional); ModelError."""
+    path = Path(path)
+    try:
+        with open(path, newline='') as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise ModelError(f'cannot read points file {path}: {exc.strerror}') from None
+    if not rows:
+        raise ModelError(f'points file {path} holds no points')
+    missing = [k for k in ('f_hz', 're', 'im') if k not in rows[0]]
+    if missing:
+        raise ModelError(f'points file {path}: missing column(s) {", ".join(missing)}')
+    out = []
+    for i, r in enumerate(rows, start=2):
+        try:
+            def num(key: str, default: float = math.nan) -> float:
+                value = r.get(key)
+                return float(value) if value not in (None, '') else default
+            out.append(FrfPoint(
+                f_hz=num('f_hz'), g=complex(num('re'), num('im')), std=num('std'),
+                coherence=num('coherence'), input_amplitude=num('input_amplitude'),
+                output_amplitude=num('output_amplitude'), periods=int(num('periods', 0)),
+                samples=int(num('samples', 0)), segment=int(num('segment', 0))))
+        except ValueError as exc:
+            raise ModelError(f'points file {path}, line {i}: {exc}') from None
+    return out
+
+
+def fit_points(points: Sequence[FrfPoint], params: FitParams) -> FitResult:
+    """Fit the points (SI) with ``params``; weights from their uncertainties when known."""
+    omega = np.array([p.omega_rad_s for p in points])
+    g = np.array([p.g for p in points])
+    std = np.array([p.std for p in points])
+    if params.weighting == 'uncertainty' and not (np.all(np.isfinite(std)) and
+                                                  np.all(std > 0)):
+        raise ModelError('weighting uncertainty: some points have no usable std (use '
+                         'weighting relative)')
+    return fit_tf(omega, g, std if params.weighting == 'uncertainty' else None, params)
+
+
+# --- raw time series -------------------------------------------------------------------------
+
+@dataclass
+class RawRecord:
+    """A sweep's time series and plan, as saved in ``raw.npz``.
+
+    ``moment``: the FRF's input (N·m, read by its ``kind``); ``roll`` (rad); ``commands``: the
+    moment published (N·m, held).
+    """
+
+    plan: ExcitationPlan
+    plan_start_ns: int
+    moment: Signal
+    roll: Signal
+    commands: Signal
+    params_yaml: str = ''
+
+
+def save_raw(path: str | Path, session: FviSession, params_yaml: str = '') -> None:
+    """Save the session's records and plan (``numpy.savez_compressed``)."""
+    segs = session.plan.segments
+    lines = [np.asarray(s.lines_hz) for s in segs]
+    it, iv = session.moment.arrays()
+    ot, ov = session.roll.arrays()
+    ct, cv = session.commands.arrays()
+    np.savez_compressed(
+        path, input_kind=np.array(session.moment.kind), input_t_ns=it, input_value=iv,
+        output_t_ns=ot, output_value=ov, command_t_ns=ct, command_value=cv,
+        plan_kind=np.array(session.plan.kind),
+        plan_start_ns=np.int64(session.plan_start_ns if session.plan_start_ns is not None
+                               else -1),
+        sample_rate_hz=np.float64(session.plan.sample_rate_hz),
+        seg_kind=np.array([s.kind for s in segs]),
+        seg_line_count=np.array([len(x) for x in lines], dtype=np.int64),
+        seg_lines_hz=np.concatenate(lines) if lines else np.zeros(0),
+        seg_amplitudes_nm=np.concatenate([np.asarray(s.amplitudes_nm) for s in segs]),
+        seg_phases_rad=np.concatenate([np.asarray(s.phases_rad) for s in segs]),
+        seg_base_hz=np.array([s.base_hz for s in segs]),
+        seg_int=np.array([[s.periods, s.samples, s.start_ns, s.ramp_ns, s.window_start_ns,
+                           s.window_end_ns, s.end_ns] for s in segs], dtype=np.int64),
+        params_yaml=np.array(params_yaml))
+
+
+def load_raw(path: str | Path) -> RawRecord:
+    """Read ``raw.npz`` back; ModelError when it is not one."""
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise ModelError(f'cannot read raw record {path}: {exc}') from None
+    try:
+        counts = z['seg_line_count']
+        edges = np.r_[0, np.cumsum(counts)]
+        segs = []
+        for i, ints in enumerate(z['seg_int']):
+            sl = slice(int(edges[i]), int(edges[i + 1]))
+            segs.append(Segment(
+                i, str(z['seg_kind'][i]), tuple(map(float, z['seg_lines_hz'][sl])),
+                tuple(map(float, z['seg_amplitudes_nm'][sl])),
+                tuple(map(float, z['seg_phases_rad'][sl])), float(z['seg_base_hz'][i]),
+                *(int(v) for v in ints)))
+        plan = ExcitationPlan(str(z['plan_kind']), tuple(segs), float(z['sample_rate_hz']))
+
+        def signal(kind: str, prefix: str) -> Signal:
+            return Signal(kind, [int(v) for v in z[prefix + '_t_ns']],
+                          [float(v) for v in z[prefix + '_value']])
+
+        return RawRecord(plan, int(z['plan_start_ns']), signal(str(z['input_kind']), 'input'),
+                         signal('sampled', 'output'), signal('held', 'command'),
+                         str(z['params_yaml']))
+    except KeyError as exc:
+        raise ModelError(f'raw record {path}: missing array {exc}') from None
+
+
+def points_from_raw(raw: RawRecord) -> list[FrfPoint]:
+    """Re-estimate every segment's points from the time series (the node's own estimator)."""
+    if raw.plan_start_ns < 0:
+        raise ModelError('the raw record has no excitation (the sweep never started)')
+    out: list[FrfPoint] = []
+    for seg in raw.plan.segments:
+        w1 = raw.plan_start_ns + seg.window_end_ns
+        if not raw.roll.t_ns or raw.roll.t_ns[-1] < w1:
+            break  # an aborted sweep: later windows are incomplete
+        out.extend(estimate_segment(seg, raw.plan_start_ns, raw.moment, raw.roll))
+    return out
+
+
+# --- results ---------------------------------------------------------------------------------
+
+def coefficient_errors(model: PlantModel, reference: PlantModel) -> dict[str, float] | None:
+    """Relative errors (%) of the monic coefficients, in the reference's units (same orders)."""
+    fitted = PlantModel.from_si(model.si(), reference.input_unit, reference.output_unit)
+    if len(fitted.tf.num) != len(reference.tf.num) or \
+            len(fitted.tf.den) != len(reference.tf.den):
+        return None
+    out: dict[str, float] = {}
+    m = len(reference.tf.num) - 1
+    for k, (a, b) in enumerate(zip(fitted.tf.num, reference.tf.num)):
+        out[f'b{m - k}'] = 100.0 * (a / b - 1.0) if b != 0 else math.nan
+    n = len(reference.tf.den) - 1
+    for k, (a, b) in enumerate(zip(fitted.tf.den[1:], reference.tf.den[1:]), start=1):
+        out[f'a{n - k}'] = 100.0 * (a / b - 1.0) if b != 0 else math.nan
+    return out
+
+
+def bode_plot(path: str | Path, points: Sequence[FrfPoint], model: PlantModel | None,
+              reference: PlantModel | None, units: tuple[str, str] = SI,
+              title: str = 'Forced vibration identification') -> None:
+    """Magnitude (dB) and phase (deg) of the points (error bars: 2 u), fit and reference."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    scale = INPUT_UNITS[units[0]] / OUTPUT_UNITS[units[1]]  # SI gain -> requested units
+    f = np.array([p.f_hz for p in points])
+    g = np.array([p.g for p in points]) * scale
+    std = np.array([p.std for p in points]) * scale
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 7))
+    mag = 20 * np.log10(np.abs(g))
+    # 2 u in dB: 20 log10(1 + 2u/|G|) (upper), clipped below at a tenth of |G|.
+    up = 20 * np.log10(1 + 2 * std / np.abs(g))
+    down = -20 * np.log10(np.clip(1 - 2 * std / np.abs(g), 0.1, None))
+    ax_m.errorbar(f, mag, yerr=[down, up], fmt='o', ms=4, capsize=2, label='measured')
+    ax_p.plot(f, np.degrees(np.unwrap(np.angle(g))), 'o', ms=4, label='measured')
+    fmin, fmax = float(np.min(f)), float(np.max(f))
+    grid = np.geomspace(fmin / 1.5, fmax * 1.5, 400)
+    for m, style, label in ((model, '-', 'fit'), (reference, '--', 'reference')):
+        if m is None:
+            continue
+        resp = m.si().freqresp(2 * np.pi * grid) * scale
+        ax_m.plot(grid, 20 * np.log10(np.abs(resp)), style, label=label)
+        ax_p.plot(grid, np.degrees(np.unwrap(np.angle(resp))), style, label=label)
+    ax_m.set_ylabel(f'magnitude (dB of {units[1]} per {units[0]})')
+    ax_p.set_ylabel('phase (deg)')
+    ax_p.set_xlabel('frequency (Hz)')
+    for ax in (ax_m, ax_p):
+        ax.set_xscale('log')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend()
+    ax_m.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@dataclass
+class Results:
+    """What :func:`write_results` produced."""
+
+    folder: Path
+    fit: FitResult | None
+    model: PlantModel | None
+    errors: dict[str, float] | None
+    files: dict[str, Path]
+
+
+def _params_yaml(params: FviParams) -> str:
+    return yaml.safe_dump({NODE: {'ros__parameters': to_flat(params)}}, sort_keys=False)
+
+
+def _fmt_poly(coefs: Sequence[float]) -> str:
+    n = len(coefs) - 1
+    terms = []
+    for k, c in enumerate(coefs):
+        p = n - k
+        terms.append(f'{c:.6g}' + ('' if p == 0 else ' s' if p == 1 else f' s^{p}'))
+    return ' + '.join(terms).replace('+ -', '- ')
+
+
+def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviParams,
+                  reference: PlantModel | None = None, session: FviSession | None = None,
+                  note: str = '') -> Results:
+    """Write the run folder (module doc). With too few points the model is skipped, said why.
+
+    ``session`` adds ``raw.npz``; ``note`` (an abort reason, say) goes to the report.
+    """
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {'points': out / 'points.csv', 'params': out / 'params.yaml'}
+    write_points_csv(files['points'], points)
+    files['params'].write_text(_params_yaml(params))
+    if session is not None:
+        files['raw'] = out / 'raw.npz'
+        save_raw(files['raw'], session, _params_yaml(params))
+    units = UNITS[params.model_units]
+    fit = model = errors = None
+    lines = ['# Forced vibration identification', '']
+    if note:
+        lines += [f'**{note}**', '']
+    lines += [f'{len(points)} point(s), {params.excitation} excitation, '
+              f'{params.f_min_hz:g}-{params.f_max_hz:g} Hz, amplitude {params.amplitude_nm:g} '
+              'N*m.', '']
+    try:
+        fit = fit_points(points, params.fit) if points else None
+        if fit is None:
+            raise ModelError('no points')
+    except HisControlError as exc:
+        lines += [f'No model: {exc}', '']
+    if fit is not None:
+        model = fit.to_model(*units, data_units=SI, extra={
+            'source': 'fvi_sweep', 'excitation': params.excitation,
+            'band_hz': [params.f_min_hz, params.f_max_hz], 'amplitude_nm': params.amplitude_nm})
+        files['model'] = out / 'model.yaml'
+        dump_model(model, files['model'], description=(
+            f'identified by FVI ({params.excitation}, {len(points)} points), orders '
+            f'{params.fit.num_order}/{params.fit.den_order}'))
+        lines += [f'Model ({units[1]} per {units[0]}):', '',
+                  f'    G(s) = ({_fmt_poly(model.tf.num)}) / ({_fmt_poly(model.tf.den)})', '',
+                  f'rms relative complex error {100 * fit.rms_rel_error:.3f} %, max '
+                  f'{100 * fit.max_rel_error:.3f} %, reduced chi-square '
+                  f'{fit.chi2_reduced:.3g}', '',
+                  '| pole (rad/s) | natural frequency (Hz) | damping |', '|---|---|---|']
+        lines += [f'| {p.pole.real:.4f} {p.pole.imag:+.4f}j | {p.natural_frequency_hz:.4f} | '
+                  f'{p.damping:.4f} |' for p in fit.poles()]
+        lines.append('')
+        if reference is not None:
+            errors = coefficient_errors(model, reference)
+            if errors is not None:
+                lines += [f'Against the reference ({reference.output_unit} per '
+                          f'{reference.input_unit}): ' + ', '.join(
+                              f'{k} {v:+.3f} %' for k, v in errors.items()), '']
+    if points:
+        files['bode'] = out / 'bode.png'
+        bode_plot(files['bode'], points, model, reference, units)
+    files['report'] = out / 'report.md'
+    files['report'].write_text('\n'.join(lines) + '\n')
+    return Results(out, fit, model, errors, files)
+
+
+# --- command line ----------------------------------------------------------------------------
+
+def _load_params(path: Path | None) -> FviParams:
+    if path is None or not path.exists():
+        return FviParams()
+    return from_flat(FviParams, load_node_yaml(path, NODE))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Redo the fit of a saved sweep; write model, plot and report. Returns the exit code."""
+    ap = argparse.ArgumentParser(prog='his_fvi_analyze', description=__doc__.split('\n')[0])
+    ap.add_argument('source', type=Path, help='a run folder, or a points.csv file')
+    ap.add_argument('--raw', type=Path, default=None,
+                    help='re-estimate the points from this raw.npz (a folder: its raw.npz '
+                    'with --from-raw)')
+    ap.add_argument('--from-raw', action='store_true',
+                    help="use the run folder's raw.npz instead of points.csv")
+    ap.add_argument('--params', type=Path, default=None,
+                    help="parameter file (default: the run folder's params.yaml)")
+    ap.add_argument('--num-order', type=int, default=None)
+    ap.add_argument('--den-order', type=int, default=None)
+    ap.add_argument('--error', choices=('complex', 'log'), default=None)
+    ap.add_argument('--weighting', choices=('uncertainty', 'relative', 'none'), default=None)
+    ap.add_argument('--units', choices=tuple(UNITS), default=None,
+                    help='model file units: si (rad per N*m) or paper (deg per kN*m)')
+    ap.add_argument('--reference', default=None, help='reference model file to compare')
+    ap.add_argument('--out', type=Path, default=None,
+                    help='output folder (default: <source folder>/analysis)')
+    args = ap.parse_args(argv)
+    folder = args.source if args.source.is_dir() else args.source.parent
+    try:
+        base = _load_params(args.params or folder / 'params.yaml')
+        overrides: dict[str, Any] = {}
+        for key, value in (('fit.num_order', args.num_order), ('fit.den_order', args.den_order),
+                           ('fit.error', args.error), ('fit.weighting', args.weighting),
+                           ('model_units', args.units)):
+            if value is not None:
+                overrides[key] = value
+        if args.reference is not None:
+            overrides['reference_model'] = args.reference
+        params = from_flat(FviParams, overrides, base=base)
+        raw_path = args.raw or (folder / 'raw.npz' if args.from_raw else None)
+        if raw_path is not None:
+            points = points_from_raw(load_raw(raw_path))
+        else:
+            csv_path = args.source if args.source.is_file() else folder / 'points.csv'
+            points = read_points_csv(csv_path)
+        reference = None
+        if params.reference_model:
+            reference = load_model(config_path(params.reference_model))
+        res = write_results(args.out or folder / 'analysis', points, params, reference)
+    except HisControlError as exc:
+        print(f'his_fvi_analyze: {exc}', file=sys.stderr)
+        return 2
+    print(res.files['report'].read_text())
+    print('written: ' + ', '.join(str(p) for p in res.files.values()))
+    return 0 if res.model is not None else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,317 @@
+"""``fvi_sweep``: forced vibration identification of the rig, a managed (lifecycle) node.
+
+The rig does not move until the node is activated (``configure`` then ``activate``, e.g.
+``ros2 lifecycle set /fvi_sweep activate``; ``autostart: true`` does both at start-up).
+
+* configure: checks the parameters and the reference model, subscribes the roll measurement
+  (``roll_topic``: Vector3Stamped ``vector.x`` or JointState ``roll_joint``, rad, stamped with
+  the measurement time) and, with ``input_source: joint_state``, a measured moment
+  (JointState effort of ``input_joint``; with sim_rig: ``sim/truth`` ``roll_actuator``, the
+  moment applied). Both reliable with a 1000-deep queue (RECORD_QOS): every sample counts;
+* activate: builds the excitation and starts it as soon as a fresh roll sample is there;
+  publishes ``disturbance/roll_moment`` (WrenchStamped, ``torque.x`` N·m, STATE_QOS) at
+  ``publish_rate_hz`` on the node clock (sim time with ``use_sim_time``);
+* each step: ramp in, settle, record whole periods of (moment, roll) by their stamps, estimate
+  the point (:mod:`his_control.core.frf`); at the end: fit and files
+  (:func:`his_control.analysis.fvi_report.write_results`) in
+  ``<output_dir>/<YYYYmmdd_HHMMSS>/``;
+* safety: a roll beyond ``roll_limit_deg``, a lost roll measurement or ``~/abort``
+  (std_srvs/Trigger) ramp the moment linearly to zero over ``abort_ramp_s`` and say why (log,
+  ``/diagnostics`` ERROR, progress); the measured points are still written. Deactivating is an
+  immediate stop: one zero moment, then silence.
+
+Progress: ``fvi/progress`` (diagnostic_msgs/DiagnosticStatus, STATE_QOS) on every event and
+once a second: ``level`` OK / WARN / ERROR, ``message`` the text logged, ``values`` state,
+step, steps, frequency_hz, amplitude_nm, time_left_s, points, peak_roll_deg, reason, output.
+"""
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from his_control.analysis.fvi_report import Results, write_results
+from his_control.core.errors import ConfigError, HisControlError
+from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan
+from his_control.core.model_io import PlantModel, load_model
+from his_control.resources import config_path
+from his_control.ros.msgs import STATE_QOS, diag_status, ns_to_stamp, stamp_to_ns
+from his_control.ros.params import ParamBinding
+from his_control.ros.runner import run_node
+
+#: Measurements: reliable like STATE_QOS, but a deep reader queue. Every sample counts (a
+#: window with gaps is lost), and a queue of 10 overflows when the executor falls behind a
+#: rig running faster than real time.
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: Parameters the subscriptions are made from: they change only while unconfigured.
+_TOPIC_FIELDS = ('roll_topic', 'roll_type', 'roll_joint', 'input_source', 'input_topic',
+                 'input_joint')
+_LEVELS = {'info': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+           'error': DiagnosticStatus.ERROR}
+
+
+def _joint_value(msg: JointState, joint: str, field: str) -> float:
+    """``position`` or ``effort`` of ``joint``; KeyError / IndexError when absent."""
+    values = getattr(msg, field)
+    return float(values[list(msg.name).index(joint)])
+
+
+class FviSweepNode(LifecycleNode):
+    """Runs an :class:`FviSession` on the node clock and converts to and from messages."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__('fvi_sweep', **kwargs)
+        self.binding = ParamBinding(self, FviParams, on_change=self._check_change)
+        self.session: FviSession | None = None
+        self.results: Results | None = None
+        self.reference: PlantModel | None = None
+        self._pub_moment = None
+        self._subs: list[object] = []
+        self._timer = None
+        self._last_event = 'idle'
+        self._level = DiagnosticStatus.OK
+        self._ticks = 0
+        self.pub_progress = self.create_publisher(DiagnosticStatus, 'fvi/progress', STATE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
+        self.create_service(Trigger, '~/abort', self._on_abort)
+        if self.binding.value.autostart:
+            if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+                self.trigger_activate()
+
+    # --- lifecycle -------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        p = self.binding.value
+        try:
+            plan = build_plan(p)
+            self.reference = load_model(config_path(p.reference_model)) \
+                if p.reference_model else None
+        except HisControlError as exc:
+            self.get_logger().error(f'configure refused: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        both = p.roll_type == 'joint_state' and p.input_source == 'joint_state' and \
+            p.roll_topic == p.input_topic
+        if p.roll_type == 'vector3':
+            self._subs.append(self.create_subscription(
+                Vector3Stamped, p.roll_topic, self._on_roll_vector, RECORD_QOS))
+        else:
+            # One subscription when roll and moment share a topic (sim/truth): half the load.
+            self._subs.append(self.create_subscription(
+                JointState, p.roll_topic, self._on_both_joint if both else self._on_roll_joint,
+                RECORD_QOS))
+        if p.input_source == 'joint_state' and not both:
+            self._subs.append(self.create_subscription(
+                JointState, p.input_topic, self._on_input_joint, RECORD_QOS))
+        self._pub_moment = self.create_lifecycle_publisher(
+            WrenchStamped, 'disturbance/roll_moment', STATE_QOS)
+        self.get_logger().info(
+            f'configured: {p.excitation}, {len(plan.segments)} segment(s), '
+            f'{plan.lines_hz.size} line(s) {p.f_min_hz:g}-{p.f_max_hz:g} Hz, '
+            f'{plan.duration_ns / 1e9:.0f} s of rig time; roll from {p.roll_topic} '
+            f'({p.roll_type}), limit {p.roll_limit_deg:g} deg')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        p = self.binding.value
+        try:
+            self.session = FviSession(p, build_plan(p))
+        except HisControlError as exc:
+            self.get_logger().error(f'activate refused: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self.results = None
+        self._ticks = 0
+        self._timer = self.create_timer(1.0 / p.publish_rate_hz, self._on_tick)
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_now('deactivated')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_now('shut down')
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_now(self, why: str) -> None:
+        """Immediate stop: abort the session, one zero moment, no more ticks."""
+        s = self.session
+        if s is not None and not s.finished:
+            now = self.get_clock().now().nanoseconds
+            s.abort(now, why, ramp=False)
+            if self._pub_moment is not None and self._pub_moment.is_activated:
+                self._publish_moment(now, 0.0)
+            self._handle(s.drain_events())  # 'stopped' writes the results
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+
+    def _release(self) -> None:
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        if self._pub_moment is not None:
+            self.destroy_lifecycle_publisher(self._pub_moment)
+            self._pub_moment = None
+
+    def _check_change(self, old: FviParams, new: FviParams) -> None:
+        if self.session is not None and self.session.state in ('waiting', 'running',
+                                                               'aborting'):
+            raise ConfigError('parameters are fixed while a sweep runs: abort or deactivate '
+                              'first')
+        changed = [k for k in _TOPIC_FIELDS if getattr(old, k) != getattr(new, k)]
+        if changed and self._pub_moment is not None:
+            raise ConfigError(f'{", ".join(changed)}: the subscriptions are made at configure; '
+                              'clean up first')
+
+    # --- inputs ----------------------------------------------------------------------------
+    def _on_roll_vector(self, msg: Vector3Stamped) -> None:
+        self._roll(stamp_to_ns(msg.header.stamp), float(msg.vector.x))
+
+    def _on_roll_joint(self, msg: JointState) -> None:
+        try:
+            value = _joint_value(msg, self.binding.value.roll_joint, 'position')
+        except (ValueError, IndexError):
+            self.get_logger().warning(f'no joint {self.binding.value.roll_joint!r} position '
+                                      f'on {self.binding.value.roll_topic}',
+                                      throttle_duration_sec=5.0)
+            return
+        self._roll(stamp_to_ns(msg.header.stamp), value)
+
+    def _on_both_joint(self, msg: JointState) -> None:
+        self._on_input_joint(msg)  # the moment first: its window closes with this stamp too
+        self._on_roll_joint(msg)
+
+    def _roll(self, t_ns: int, roll: float) -> None:
+        if self.session is None or self.session.state == 'idle':
+            return
+        self.session.on_roll(t_ns, roll)
+        self._handle(self.session.drain_events())
+
+    def _on_input_joint(self, msg: JointState) -> None:
+        if self.session is None:
+            return
+        try:
+            value = _joint_value(msg, self.binding.value.input_joint, 'effort')
+        except (ValueError, IndexError):
+            return
+        self.session.on_input(stamp_to_ns(msg.header.stamp), value)
+        self._handle(self.session.drain_events())
+
+    def _on_abort(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        s = self.session
+        if s is None or s.state not in ('waiting', 'running'):
+            res.success, res.message = False, 'no sweep is running'
+            return res
+        s.abort(self.get_clock().now().nanoseconds, 'operator request (~/abort)')
+        self._handle(s.drain_events())
+        res.success, res.message = True, f'aborting: the moment ramps to zero over ' \
+            f'{self.binding.value.abort_ramp_s:g} s'
+        return res
+
+    # --- the excitation --------------------------------------------------------------------
+    def _on_tick(self) -> None:
+        s = self.session
+        now = self.get_clock().now().nanoseconds
+        if s is None or now <= 0:
+            return  # sim time: no /clock yet
+        if s.state == 'idle':
+            s.start(now)
+        was_finished = s.finished
+        u = s.command(now)
+        if not was_finished:
+            self._publish_moment(now, u)  # the last one published is the final zero
+        self._handle(s.drain_events())
+        self._ticks += 1
+        if self._ticks % max(1, int(round(self.binding.value.publish_rate_hz))) == 0:
+            self._publish_progress()
+
+    def _publish_moment(self, t_ns: int, u: float) -> None:
+        msg = WrenchStamped()
+        msg.header.stamp = ns_to_stamp(t_ns)
+        msg.header.frame_id = 'roll_actuator'
+        msg.wrench.torque.x = float(u)
+        if self._pub_moment is not None:
+            self._pub_moment.publish(msg)
+
+    def _handle(self, events: list[FviEvent]) -> None:
+        log = self.get_logger()
+        for ev in events:
+            # One call site per severity: rclpy refuses a second severity from the same line.
+            if ev.level == 'error':
+                log.error(ev.message)
+            elif ev.level == 'warn':
+                log.warning(ev.message)
+            else:
+                log.info(ev.message)
+            self._last_event = ev.message
+            self._level = max(self._level, _LEVELS[ev.level]) if ev.kind != 'started' \
+                else DiagnosticStatus.OK
+            if ev.kind == 'done':
+                self._write('')
+            elif ev.kind == 'stopped':
+                self._write(f'aborted: {self.session.reason if self.session else ""}')
+        if events:
+            self._publish_progress()
+
+    def _write(self, note: str) -> None:
+        """Write the run folder once (points, raw series, model, plot, report)."""
+        s = self.session
+        if s is None or self.results is not None:
+            return
+        p = self.binding.value
+        folder = Path(p.output_dir) / datetime.now().strftime('%Y%m%d_%H%M%S')
+        n = 1
+        while folder.exists():
+            folder = Path(p.output_dir) / f'{datetime.now().strftime("%Y%m%d_%H%M%S")}_{n}'
+            n += 1
+        try:
+            self.results = write_results(folder, s.points, p, self.reference, s, note)
+        except (HisControlError, OSError) as exc:
+            self.get_logger().error(f'results not written: {exc}')
+            return
+        fit = self.results.fit
+        if self.results.model is not None and fit is not None:
+            m = self.results.model
+            self.get_logger().info(
+                f'identified num {[float(f"{c:.6g}") for c in m.tf.num]} den '
+                f'{[float(f"{c:.6g}") for c in m.tf.den]} ({m.output_unit} per '
+                f'{m.input_unit}); fit error {100 * fit.rms_rel_error:.2f} % rms')
+        self.get_logger().info(f'results in {folder}')
+        self._publish_progress()
+
+    def _publish_progress(self) -> None:
+        s = self.session
+        if s is None:
+            return
+        pr = s.progress()
+        level = DiagnosticStatus.ERROR if pr.state in ('aborting', 'aborted') else self._level
+        values: dict[str, object] = {
+            'state': pr.state, 'step': pr.segment, 'steps': pr.segments,
+            'frequency_hz': f'{pr.f_hz:.6g}' if math.isfinite(pr.f_hz) else 'multisine',
+            'amplitude_nm': f'{pr.amplitude_nm:.6g}', 'time_left_s': f'{pr.time_left_s:.1f}',
+            'points': pr.points, 'peak_roll_deg': f'{pr.peak_roll_deg:.4f}',
+            'reason': pr.reason,
+            'output': str(self.results.folder) if self.results is not None else ''}
+        status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)
+        self.pub_progress.publish(status)
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(status)
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run ``fvi_sweep`` until Ctrl-C or shutdown."""
+    run_node('fvi_sweep', FviSweepNode, args)
