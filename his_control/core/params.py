@@ -62,7 +62,10 @@ class Params:
 def _check_field(owner: str, f: dataclasses.Field[Any], value: Any) -> Any:
     meta = f.metadata
     name = f.name
-    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+    if f.default is not dataclasses.MISSING:
+        default = f.default
+    else:
+        default = f.default_factory()  # type: ignore[misc]
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f'{name}={value!r}: expected true or false')

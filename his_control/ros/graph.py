@@ -131,10 +131,11 @@ class Graph:
 
 
 def _param_text(value: object) -> str:
+    """A ``-p name:=value`` value: rcl parses it as YAML, so strings are quoted."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, str):
-        return value
+        return "'" + value.replace("'", "''") + "'"
     return repr(value)
 
 

@@ -9,8 +9,9 @@ Subscribes ``roll/estimate`` (JointState: 'roll', 'estimate_valid', 'x1'..'xn') 
 ``actuator/state`` (JointState 'his_piston' position, m). Publishes ``actuator/speed_cmd``
 (JointState 'his_motor' velocity, rad/s), stamped when it is issued (one time line for the
 regular commands and the watchdog's stops; the age of the estimate behind a command is the
-watchdog's business and is reported on ``/diagnostics``). Service ``~/set_active`` (std_srvs/SetBool) switches the mode. A preset or
-model change redesigns the gains and swaps them whole; a design that fails is refused.
+watchdog's business and is reported on ``/diagnostics``). Service ``~/set_active``
+(std_srvs/SetBool) switches the mode. A preset or model change redesigns the gains and swaps
+them whole; a design that fails is refused.
 """
 from __future__ import annotations
 

@@ -1,13 +1,16 @@
 """Message conversion shared by the nodes (stamps, joint states, diagnostics, QoS)."""
 from __future__ import annotations
 
-from typing import Sequence
+import importlib
+from typing import Any, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from sensor_msgs.msg import JointState
+
+from his_control.recording.schemas import SchemaError
 
 NS = 1_000_000_000
 
@@ -60,3 +63,17 @@ def diag_status(name: str, hardware_id: str, level: bytes, message: str,
     """A DiagnosticStatus with key/value pairs rendered as text."""
     return DiagnosticStatus(level=level, name=name, hardware_id=hardware_id, message=message,
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+
+def message_class(type_name: str) -> Any:
+    """The Python class of ``pkg/msg/Type`` (imports ``pkg.msg``); SchemaError if none."""
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3:
+        raise SchemaError(f'message type {type_name!r} is not of the form pkg/msg/Type')
+    try:
+        module = importlib.import_module(f'{parts[0]}.{parts[1]}')
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise SchemaError(f'no Python message class for {type_name}: {exc}') from None

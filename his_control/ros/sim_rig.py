@@ -49,7 +49,8 @@ class SimRigNode(Node):
         self.rig = RigSimulator(p, load_model(model_path).si(), start_ns)
         self.get_logger().info(
             f'plant {model_path}: poles '
-            f'{", ".join(f"{z:.3f}" for z in self.rig.plant_si.poles())} rad/s; drop moment {self.rig.drop_moment_nm:.2f} N*m; '
+            f'{", ".join(f"{z:.3f}" for z in self.rig.plant_si.poles())} rad/s; '
+            f'drop moment {self.rig.drop_moment_nm:.2f} N*m; '
             f'{"sim time x" + str(p.real_time_factor) if p.publish_clock else "real time"}')
 
         self.pub_left = self.create_publisher(Vector3Stamped, 'lvdt/left/raw', SENSOR_QOS)

@@ -1,4 +1,4 @@
-"""The pure folders never import ROS: parsed with ast, so a lazy import inside a function counts."""
+"""The pure folders never import ROS: parsed with ast, so lazy imports in functions count."""
 from __future__ import annotations
 
 import ast

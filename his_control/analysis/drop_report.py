@@ -1,0 +1,432 @@
+"""``his_drop_report``: drop-test metrics and plots from recorded bags, offline, without ROS.
+
+For each bag: find the drop (in ``sim/truth``: its ``drop`` flag, else the step of the roll
+actuator's moment, else the jump of roll; without ground truth: the first sudden change of
+the measured roll, from ``roll/measured`` or the two LVDT displacements; for a release, the
+instant the held angle is let go), then compute over the rest of the record (or ``--window``
+seconds of it):
+
+- peak roll (deg), its time, the final roll and the 2 % settling time
+  (:func:`his_control.core.metrics.response_metrics`, as ``his_experiment`` does: step drops
+  settle into 2 % of the final value, releases into 2 % of the release angle);
+- actuator travel (largest piston excursion from its position at the drop, mm) and the largest
+  motor speed (rad/s), from ``actuator/state`` (or the truth);
+- the peak circuit pressure (largest of P1, P2, kPa) and the largest pressure difference.
+
+Writes one PNG per bag and ``drop_report.md`` (the table, also printed) into ``--out``. A
+damaged bag gives one line per damaged place on stderr and the report of what could be read;
+the exit code is non-zero only when a bag gave nothing to report.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from his_control import __version__
+from his_control.core.errors import HisControlError
+from his_control.core.lvdt import roll_from_displacements
+from his_control.core.metrics import ResponseMetrics, response_metrics
+from his_control.recording.bag_reader import Bag, BagDecodeError, BagReadError, read_bag
+
+FloatArray = NDArray[np.float64]
+NS = 1_000_000_000
+#: The paper's passive figures, for the table (DESIGN.md section 1).
+PAPER = {'step': ('4.56', '5.0'), 'release': ('(start angle)', '5.0')}
+TOPICS = ('sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2', 'roll/measured',
+          'lvdt/left/displacement', 'lvdt/right/displacement')
+
+
+class DropReportError(HisControlError):
+    """A bag holds nothing a drop test can be computed from; the message says why."""
+
+
+@dataclass
+class Series:
+    """A sampled signal: times (ns) and values, sorted by time."""
+
+    t_ns: NDArray[np.int64]
+    y: FloatArray
+
+    @staticmethod
+    def of(pairs: Sequence[tuple[int, float]]) -> Series:
+        """From (t_ns, value) pairs, sorted."""
+        pairs = sorted(pairs)
+        return Series(np.array([p[0] for p in pairs], dtype=np.int64),
+                      np.array([p[1] for p in pairs], dtype=float))
+
+    def after(self, t0_ns: int, t1_ns: int | None = None) -> Series:
+        """Samples with ``t0 < t`` (and ``t <= t1``)."""
+        keep = self.t_ns > t0_ns
+        if t1_ns is not None:
+            keep &= self.t_ns <= t1_ns
+        return Series(self.t_ns[keep], self.y[keep])
+
+
+@dataclass
+class DropResult:
+    """One bag's drop test: the roll trace from the drop and the figures."""
+
+    bag: Path
+    mode: str
+    source: str
+    drop_ns: int
+    t_s: FloatArray
+    roll_deg: FloatArray
+    metrics: ResponseMetrics
+    travel_mm: float | None = None
+    speed_rad_s: float | None = None
+    peak_pressure_kpa: float | None = None
+    peak_dp_kpa: float | None = None
+    description: str = ''
+    damage: list[str] = field(default_factory=list)
+    extra: dict[str, Series] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        """The bag's folder (or file) name."""
+        return self.bag.name or str(self.bag)
+
+
+def _stamp_ns(msg: Any, fallback: int) -> int:
+    stamp = msg.header.stamp
+    t = int(stamp.sec) * NS + int(stamp.nanosec)
+    return t if t > 0 else fallback
+
+
+def _joint(msg: Any, joint: str, field_name: str) -> float | None:
+    names = list(msg.name)
+    if joint not in names:
+        return None
+    values = list(getattr(msg, field_name))
+    i = names.index(joint)
+    return float(values[i]) if i < len(values) else None
+
+
+def _decoded(bag: Bag, topic: str, notes: list[str]) -> list[tuple[int, Any]]:
+    name = bag.topic_name(topic)
+    if name is None:
+        return []
+    out = []
+    failed = 0
+    for m in bag.on(name):
+        try:
+            out.append((m.log_time_ns, bag.decode(m)))
+        except BagDecodeError as exc:
+            failed += 1
+            if failed == 1:
+                notes.append(str(exc))
+    return out
+
+
+def _joint_series(msgs: list[tuple[int, Any]], joint: str, field_name: str) -> Series | None:
+    pairs = []
+    for log_ns, msg in msgs:
+        v = _joint(msg, joint, field_name)
+        if v is not None and math.isfinite(v):
+            pairs.append((_stamp_ns(msg, log_ns), v))
+    return Series.of(pairs) if pairs else None
+
+
+def first_sudden_change(y: FloatArray, k: float = 8.0) -> int | None:
+    """Index of the first sample after a sudden change of ``y``, None if there is none.
+
+    "Sudden": a sample-to-sample change larger than ``k`` robust standard deviations of the
+    changes (median absolute deviation, so the response itself barely moves the estimate).
+    The index is walked back to where ``y`` starts leaving its level before the change.
+    """
+    y = np.asarray(y, dtype=float)
+    if y.size < 4:
+        return None
+    dy = np.diff(y)
+    spread = 1.4826 * float(np.median(np.abs(dy - np.median(dy))))
+    threshold = max(k * spread, 1e-12 * max(1.0, float(np.max(np.abs(y)))))
+    big = np.flatnonzero(np.abs(dy) > threshold)
+    if big.size == 0:
+        return None
+    i = int(big[0]) + 1
+    level = float(np.median(y[:i]))
+    noise = max(spread / math.sqrt(2.0), 1e-15)
+    while i > 1 and abs(y[i - 1] - level) > 3.0 * noise:
+        i -= 1
+    return i
+
+
+def release_instant(y: FloatArray, jump: int, k: float = 8.0) -> int:
+    """Index of the first sample after a held level that starts at ``jump`` is let go.
+
+    A release lifts the frame to its angle (the jump), holds it (a plateau, maybe of no
+    length) and lets go: the first sample leaving the plateau by more than ``k`` noise
+    standard deviations, walked back to where it starts leaving.
+    """
+    y = np.asarray(y, dtype=float)
+    dy = np.diff(y)
+    spread = 1.4826 * float(np.median(np.abs(dy - np.median(dy))))
+    noise = max(spread / math.sqrt(2.0), 1e-12 * max(1.0, float(np.max(np.abs(y)))))
+    level = float(np.median(y[jump:jump + 3]))
+    away = np.flatnonzero(np.abs(y[jump:] - level) > k * noise)
+    if away.size == 0:
+        return jump
+    i = jump + int(away[0])
+    while i > jump + 1 and abs(y[i - 1] - level) > 2.0 * noise:
+        i -= 1
+    return i
+
+
+def _truth_drop(truth: list[tuple[int, Any]]) -> tuple[Series, str, int] | None:
+    roll = _joint_series(truth, 'roll', 'position')
+    if roll is None or roll.y.size < 4:
+        return None
+    dist = _joint_series(truth, 'roll_actuator', 'effort')
+    stepped = dist is not None and dist.y.size == roll.y.size and bool(np.any(
+        np.abs(dist.y - dist.y[0]) > 1e-9 * max(1.0, float(np.max(np.abs(dist.y))))))
+    flag = _joint_series(truth, 'drop', 'position')
+    if flag is not None and flag.y.size == roll.y.size:
+        # sim_rig marks the drop instant: the step applied, or the crane letting go.
+        on = np.flatnonzero(flag.y > 0.5)
+        if on.size and on[0] > 0:
+            return roll, 'step' if stepped else 'release', int(roll.t_ns[on[0] - 1])
+    if stepped and dist is not None:
+        moved = np.flatnonzero(np.abs(dist.y - dist.y[0]) > 1e-9 * max(1.0, abs(dist.y).max()))
+        if moved[0] > 0:
+            return roll, 'step', int(roll.t_ns[moved[0] - 1])
+    i = first_sudden_change(roll.y)
+    if i is None or i == 0:
+        return None
+    i = release_instant(roll.y, i)
+    return roll, 'release', int(roll.t_ns[i - 1])
+
+
+def _measured_roll(bag: Bag, notes: list[str]) -> tuple[Series, str] | None:
+    measured = _decoded(bag, 'roll/measured', notes)
+    if measured:
+        return Series.of([(_stamp_ns(m, t), float(m.vector.x)) for t, m in measured]), \
+            'roll/measured'
+    left = _decoded(bag, 'lvdt/left/displacement', notes)
+    right = _decoded(bag, 'lvdt/right/displacement', notes)
+    if not (left and right):
+        return None
+    arm = None
+    for params in bag.context.node_parameters.values():
+        for key, value in params.items():
+            if key.endswith('lever_arm_m') and isinstance(value, (int, float)):
+                arm = float(value)
+    if arm is None:
+        arm = 0.5
+        notes.append('lever arm not in the bag: 0.5 m assumed')
+    rs = Series.of([(_stamp_ns(m, t), float(m.point.z)) for t, m in right])
+    pairs = []
+    for t, m in left:
+        tl = _stamp_ns(m, t)
+        j = int(np.searchsorted(rs.t_ns, tl))
+        if j < rs.t_ns.size and rs.t_ns[j] == tl:
+            try:
+                pairs.append((tl, roll_from_displacements(float(m.point.z), rs.y[j], arm)))
+            except HisControlError:
+                continue
+    return (Series.of(pairs), 'lvdt displacements') if pairs else None
+
+
+def _rest_level(before: FloatArray, mode: str) -> float | None:
+    """Roll at rest before the step, or before the crane lifted the frame; None if unseen."""
+    if before.size == 0:
+        return None
+    if mode == 'step':
+        return float(np.mean(before[-20:]))
+    lift = first_sudden_change(before)
+    if lift is None:
+        return None
+    return float(np.mean(before[max(0, lift - 20):lift]))
+
+
+def analyse(bag: Bag, window_s: float | None = None) -> DropResult:
+    """The drop test in ``bag``; DropReportError when there is none to be found."""
+    notes = [str(d) for d in bag.damage]
+    truth = _decoded(bag, 'sim/truth', notes)
+    found = _truth_drop(truth) if truth else None
+    source = 'sim/truth'
+    if found is None:
+        measured = _measured_roll(bag, notes)
+        if measured is None:
+            raise DropReportError(f'{bag.path}: no sim/truth, roll/measured or LVDT '
+                                  'displacements with a drop in them')
+        roll, source = measured
+        i = first_sudden_change(roll.y)
+        if i is None or i == 0:
+            raise DropReportError(f'{bag.path}: no sudden change of roll ({source}): '
+                                  'no drop recorded')
+        # Step or release: a release jumps to its angle (held, then let go), a step leaves
+        # its level smoothly.
+        jump = abs(roll.y[i] - roll.y[i - 1])
+        if jump > 0.5 * float(np.max(np.abs(roll.y[i:] - roll.y[i - 1]))):
+            i = release_instant(roll.y, i)
+            found = (roll, 'release', int(roll.t_ns[i - 1]))
+        else:
+            found = (roll, 'step', int(roll.t_ns[i - 1]))
+    roll, mode, t0 = found
+    level = _rest_level(roll.y[roll.t_ns <= t0], mode)
+    t1 = None if window_s is None else t0 + int(window_s * NS)
+    post = roll.after(t0, t1)
+    if post.y.size < 2:
+        raise DropReportError(f'{bag.path}: the record ends at the drop')
+    t_s = (post.t_ns - t0) / NS
+    roll_deg = np.degrees(post.y)
+    level_deg = None if level is None else math.degrees(level)
+    # A step starts from the rest level, a release returns to it (as his_experiment does).
+    metrics = response_metrics(t_s, roll_deg, initial=level_deg if mode == 'step' else None,
+                               final=level_deg if mode == 'release' else None)
+    result = DropResult(bag.path, mode, source, t0, t_s, roll_deg, metrics,
+                        description=bag.context.description, damage=notes)
+    _actuator_and_pressure(bag, truth, result, t0, t1, notes)
+    return result
+
+
+def _actuator_and_pressure(bag: Bag, truth: list[tuple[int, Any]], result: DropResult,
+                           t0: int, t1: int | None, notes: list[str]) -> None:
+    state = _decoded(bag, 'actuator/state', notes) or truth
+    piston = _joint_series(state, 'his_piston', 'position')
+    speed = _joint_series(state, 'his_motor', 'velocity')
+    if piston is not None and piston.y.size:
+        start = piston.y[piston.t_ns <= t0]
+        x0 = float(start[-1]) if start.size else float(piston.y[0])
+        post = piston.after(t0, t1)
+        if post.y.size:
+            result.travel_mm = 1e3 * float(np.max(np.abs(post.y - x0)))
+            result.extra['piston_mm'] = Series(post.t_ns, 1e3 * (post.y - x0))
+    if speed is not None:
+        post = speed.after(t0, t1)
+        if post.y.size:
+            result.speed_rad_s = float(np.max(np.abs(post.y)))
+            result.extra['motor_rad_s'] = post
+    peaks = []
+    for name in ('p1', 'p2'):
+        msgs = _decoded(bag, f'his/pressure/{name}', notes)
+        if msgs:
+            s = Series.of([(_stamp_ns(m, t), float(m.fluid_pressure)) for t, m in msgs])
+            post = s.after(t0, t1)
+            if post.y.size:
+                result.extra[name] = Series(post.t_ns, post.y / 1e3)
+                peaks.append(float(np.max(post.y)))
+    if peaks:
+        result.peak_pressure_kpa = max(peaks) / 1e3
+    p1, p2 = result.extra.get('p1'), result.extra.get('p2')
+    if p1 is not None and p2 is not None and p1.y.size == p2.y.size:
+        result.peak_dp_kpa = float(np.max(np.abs(p1.y - p2.y)))
+
+
+def plot(result: DropResult, path: Path) -> Path:
+    """One PNG: roll with its settling band; actuator travel and speed; pressures."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    m = result.metrics
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    ax = axes[0]
+    ax.plot(result.t_s, result.roll_deg, lw=1.0, label=f'roll ({result.source})')
+    ax.axhspan(m.final - m.band, m.final + m.band, color='tab:green', alpha=0.2,
+               label=f'{100 * m.band_fraction:.0f} % band')
+    ax.plot([m.peak_time_s + result.t_s[0]], [result.roll_deg[np.argmax(np.abs(
+        result.roll_deg))]], 'rv', label=f'peak {m.peak:.2f} deg')
+    if m.settling_time_s is not None:
+        ax.axvline(m.settling_time_s + result.t_s[0], color='tab:green', ls='--',
+                   label=f'settled {m.settling_time_s:.2f} s')
+    ax.set_ylabel('roll (deg)')
+    ax.legend(loc='upper right', fontsize=8)
+    ax.grid(True, alpha=0.3)
+    ax = axes[1]
+    for key, label in (('piston_mm', 'piston travel (mm)'), ('motor_rad_s', 'motor (rad/s)')):
+        s = result.extra.get(key)
+        if s is not None:
+            ax.plot((s.t_ns - result.drop_ns) / NS, s.y, lw=1.0, label=label)
+    ax.set_ylabel('actuator')
+    ax.grid(True, alpha=0.3)
+    if ax.lines:
+        ax.legend(loc='upper right', fontsize=8)
+    ax = axes[2]
+    for key in ('p1', 'p2'):
+        s = result.extra.get(key)
+        if s is not None:
+            ax.plot((s.t_ns - result.drop_ns) / NS, s.y, lw=1.0, label=key.upper())
+    ax.set_ylabel('pressure (kPa)')
+    ax.set_xlabel('time from the drop (s)')
+    ax.grid(True, alpha=0.3)
+    if ax.lines:
+        ax.legend(loc='upper right', fontsize=8)
+    fig.suptitle(f'{result.label}: {result.mode} drop')
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _fmt(value: float | None, digits: int = 2) -> str:
+    return '-' if value is None else f'{value:.{digits}f}'
+
+
+def table(results: Sequence[DropResult]) -> str:
+    """The comparison table (Markdown)."""
+    lines = [f'# Drop tests from bags (his_control {__version__})', '',
+             '| bag | mode | source | peak roll (deg) | paper | 2 % settling (s) | paper | '
+             'final (deg) | travel (mm) | motor speed (rad/s) | peak pressure (kPa) | '
+             'peak P1-P2 (kPa) |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    for r in results:
+        m = r.metrics
+        settle = _fmt(m.settling_time_s) if m.settling_time_s is not None else 'not settled'
+        paper_peak, paper_settle = PAPER[r.mode]
+        lines.append(f'| {r.label} | {r.mode} | {r.source} | {m.peak:.3f} | {paper_peak} | '
+                     f'{settle} | {paper_settle} | {m.final:.3f} | {_fmt(r.travel_mm)} | '
+                     f'{_fmt(r.speed_rad_s)} | {_fmt(r.peak_pressure_kpa, 1)} | '
+                     f'{_fmt(r.peak_dp_kpa, 1)} |')
+    lines += ['', 'Settling band: 2 % of the change from the initial to the final roll '
+              '(step: of the final value; release: of the release angle). Paper figures: '
+              'passive rig (DESIGN.md section 1).']
+    return '\n'.join(lines) + '\n'
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Report on each bag; returns the exit code (1 if a bag gave nothing)."""
+    parser = argparse.ArgumentParser(prog='his_drop_report',
+                                     description=__doc__.split('\n')[0])
+    parser.add_argument('bags', nargs='+', type=Path, help='bag folders or .mcap files')
+    parser.add_argument('--out', type=Path, default=Path('drop_report'),
+                        help='folder for the plots and drop_report.md (default ./drop_report)')
+    parser.add_argument('--window', type=float, default=None,
+                        help='seconds after the drop to analyse (default: to the end)')
+    args = parser.parse_args(argv)
+    if args.window is not None and not (args.window > 0 and math.isfinite(args.window)):
+        parser.error('--window must be a positive number of seconds')
+    results: list[DropResult] = []
+    failed = 0
+    for path in args.bags:
+        try:
+            bag = read_bag(path, TOPICS)
+        except BagReadError as exc:
+            print(f'his_drop_report: {exc}', file=sys.stderr)
+            failed += 1
+            continue
+        for damage in bag.damage:
+            print(f'his_drop_report: {damage}', file=sys.stderr)
+        try:
+            result = analyse(bag, args.window)
+        except HisControlError as exc:
+            print(f'his_drop_report: {exc}', file=sys.stderr)
+            failed += 1
+            continue
+        results.append(result)
+        png = plot(result, args.out / f'{result.label}.png')
+        print(f'his_drop_report: {result.label}: plot {png}', file=sys.stderr)
+    if results:
+        text = table(results)
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / 'drop_report.md').write_text(text)
+        print(text, end='')
+    return 1 if failed else 0

@@ -1,0 +1,141 @@
+"""The offline drop-test report on the reference bags, damaged bags and a bag without truth."""
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from his_control.analysis.drop_report import analyse, first_sudden_change, main
+from his_control.recording.bag_reader import read_bag
+from his_control.recording.bag_writer import NS, BagWriter
+from his_control.recording.schemas import full_schema
+
+REFERENCE = Path(__file__).resolve().parents[2] / 'bags' / 'reference'
+STEP = REFERENCE / 'passive_step'
+RELEASE = REFERENCE / 'passive_release'
+
+
+def test_reference_step_bag_gives_the_paper_peak() -> None:
+    r = analyse(read_bag(STEP))
+    assert (r.mode, r.source) == ('step', 'sim/truth')
+    assert r.metrics.peak == pytest.approx(4.56, abs=0.05)
+    assert r.metrics.settling_time_s is not None
+    assert r.metrics.settling_time_s == pytest.approx(5.0, abs=0.2)
+    assert r.t_s[-1] >= 7.9, 'the bag holds 8 s of rig time after the drop'
+    # Passive rig: the actuator never moves; the circuits swing about their 200 kPa charge.
+    assert r.travel_mm == pytest.approx(0.0, abs=1e-9)
+    assert r.speed_rad_s == pytest.approx(0.0, abs=1e-9)
+    assert 205.0 < r.peak_pressure_kpa < 260.0
+    assert r.description.startswith('Reference bag: passive step')
+
+
+def test_reference_release_bag_settles_in_five_seconds() -> None:
+    r = analyse(read_bag(RELEASE))
+    assert (r.mode, r.source) == ('release', 'sim/truth')
+    assert r.metrics.settling_time_s == pytest.approx(5.0, abs=0.1)
+    assert r.roll_deg[0] == pytest.approx(4.56, abs=0.05)      # let go from the held angle
+    assert r.metrics.final == 0.0
+
+
+def test_cli_writes_plots_and_the_comparison_table(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([str(STEP), str(RELEASE), '--out', str(tmp_path / 'out')]) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith('| passive_')]
+    assert len(rows) == 2 and '| step |' in rows[0] and '| release |' in rows[1]
+    assert (tmp_path / 'out' / 'drop_report.md').read_text().count('| passive_') == 2
+    for name in ('passive_step', 'passive_release'):
+        png = tmp_path / 'out' / f'{name}.png'
+        assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 10_000
+
+
+def test_damaged_bag_reports_what_could_be_read(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    bag = tmp_path / 'cut'
+    shutil.copytree(RELEASE, bag)
+    f = next(bag.glob('*.mcap'))
+    f.write_bytes(f.read_bytes()[:int(f.stat().st_size * 0.6)])
+    assert main([str(bag), '--out', str(tmp_path / 'out')]) == 0
+    captured = capsys.readouterr()
+    errors = [line for line in captured.err.splitlines() if 'truncated' in line]
+    assert len(errors) == 1 and 'Traceback' not in captured.err
+    assert '| cut | release |' in captured.out
+
+
+def test_nothing_readable_exits_non_zero(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'\x00' * 100)
+    assert main([str(junk), str(tmp_path / 'missing'), '--out', str(tmp_path / 'out')]) == 1
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err and len(err.strip().splitlines()) == 3
+    assert not (tmp_path / 'out' / 'drop_report.md').exists()
+
+
+def test_first_sudden_change_finds_a_step_in_noise() -> None:
+    rng = np.random.default_rng(3)
+    y = rng.normal(0.0, 1e-4, 400)
+    y[150:] += 0.05
+    assert first_sudden_change(y) == 150
+    assert first_sudden_change(rng.normal(0.0, 1e-4, 400)) is None
+
+
+DT = 0.005
+#: T0's poles -0.77 +/- 13.27j rad/s (DESIGN.md section 1).
+SIGMA, OMEGA = 0.77, 13.27
+
+
+def _measured_bag(path: Path, t: np.ndarray, y: np.ndarray) -> Path:
+    """A bag with only roll/measured (rad), stamped 10 s + t."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    V3 = 'geometry_msgs/msg/Vector3Stamped'
+    with BagWriter(path) as w:
+        w.add_topic('/roll/measured', V3, full_schema(V3))
+        for ti, yi in zip(t, y):
+            ns = int(round((10.0 + ti) * NS))
+            msg = ts.types[V3](header=ts.types['std_msgs/msg/Header'](
+                stamp=ts.types['builtin_interfaces/msg/Time'](sec=ns // NS, nanosec=ns % NS),
+                frame_id='roll'), vector=ts.types['geometry_msgs/msg/Vector3'](
+                x=float(yi), y=0.0, z=0.0))
+            w.write('/roll/measured', bytes(ts.serialize_cdr(msg, V3)), ns)
+    return path
+
+
+def _free(after: np.ndarray) -> np.ndarray:
+    """Free response of the lightly damped pair from 1 at rest."""
+    return np.exp(-SIGMA * after) * (np.cos(OMEGA * after) + SIGMA / OMEGA *
+                                     np.sin(OMEGA * after))
+
+
+def test_measured_roll_without_truth(tmp_path: Path) -> None:
+    """A noisy step response in roll/measured only: the drop is found from it."""
+    rng = np.random.default_rng(11)
+    t_drop = 1.0
+    t = np.arange(0.0, 9.0, DT)
+    after = np.clip(t - t_drop, 0.0, None)
+    y = np.where(t > t_drop, np.radians(2.48) * (1 - _free(after)), 0.0)
+    y = y + rng.normal(0.0, 1.4e-4, t.size)
+    r = analyse(read_bag(_measured_bag(tmp_path / 'measured', t, y)))
+    assert (r.mode, r.source) == ('step', 'roll/measured')
+    assert (r.drop_ns / NS - 10.0) == pytest.approx(t_drop, abs=3 * DT)
+    assert r.metrics.peak == pytest.approx(math.degrees(float(np.max(y))), abs=0.05)
+    assert r.metrics.settling_time_s is not None and 3.0 < r.metrics.settling_time_s < 6.0
+
+
+def test_measured_release_is_timed_from_the_let_go(tmp_path: Path) -> None:
+    """Lifted to 4.56 deg at 1 s, held by the crane for 1 s, let go: timed from the let-go."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 10.0, DT)
+    angle = np.radians(4.56)
+    y = np.where(t < 1.0, 0.0, np.where(t < 2.0, angle, angle * _free(t - 2.0)))
+    y = y + rng.normal(0.0, 1.4e-4, t.size)
+    r = analyse(read_bag(_measured_bag(tmp_path / 'release', t, y)))
+    assert (r.mode, r.source) == ('release', 'roll/measured')
+    assert (r.drop_ns / NS - 10.0) == pytest.approx(2.0, abs=3 * DT)
+    assert r.metrics.final == pytest.approx(0.0, abs=0.01)        # the level before the lift
+    # e^(-0.77 t) = 0.02 at 5.08 s: the 2 % band of the release angle.
+    assert r.metrics.settling_time_s == pytest.approx(5.0, abs=0.25)

@@ -1,0 +1,249 @@
+#!/usr/bin/env python3
+"""Regenerate the reference bags: passive step and release drop tests of ``sim_rig``.
+
+Each bag is recorded by the ``mcap_recorder`` node from a ``sim_rig`` running faster than real
+time (``publish_clock``, ``real_time_factor`` 3 by default), both as their own processes on a
+claimed domain: reset the rig, start the recorder (``use_sim_time``: log times are rig times), wait
+until it lists every topic, 1.5 s of rest, ``/sim_rig/drop_test`` (a release is held
+by the crane for ``drop.hold_s`` first), then ``--duration`` seconds of rig time after the
+drop instant (the ``drop`` flag of ``sim/truth``), then SIGINT to every node (the recorder
+closes the bag). A bag in which the recorder counted lost messages is recorded again.
+
+    .venv/bin/python tools/record_reference_bags.py            # into bags/reference/
+    .venv/bin/python tools/record_reference_bags.py --out /tmp/ref --duration 4
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+import yaml
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from his_control.recording.bag_reader import Bag, read_bag
+from his_control.resources import config_path
+from his_control.ros.graph import Graph, free_domain_id
+from his_control.ros.msgs import stamp_to_ns
+
+ROOT = Path(__file__).resolve().parent.parent
+#: What a drop report and a replay into lvdt_driver need; /clock is made again by bag_player.
+TOPICS = ['sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2',
+          'lvdt/left/raw', 'lvdt/right/raw', '/diagnostics']
+NS = 1_000_000_000
+
+
+class Failed(RuntimeError):
+    """A step of the recording failed; the message says which and why."""
+
+
+class Operator:
+    """This tool's node: the rig's services and parameters, and its ground-truth clock."""
+
+    def __init__(self, ctx: Context, graph: Graph) -> None:
+        self.graph = graph
+        self.node = Node('reference_operator', context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.t_ns = 0
+        self.drop_ns: int | None = None
+        self.node.create_subscription(JointState, 'sim/truth', self._on_truth, QoSProfile(
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
+        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
+        self.params = AsyncParameterClient(self.node, 'sim_rig')
+
+    def _on_truth(self, msg: JointState) -> None:
+        self.t_ns = stamp_to_ns(msg.header.stamp)
+        names = list(msg.name)
+        if self.drop_ns is None and 'drop' in names and msg.position[names.index('drop')] > 0.5:
+            self.drop_ns = self.t_ns
+
+    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Spin until ``predicate()``; Failed naming ``what`` after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise Failed(f'timed out after {timeout_s:.0f} s waiting for {what}')
+            self.graph.check_alive()
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def trigger(self, client: object) -> str:
+        """Call a Trigger service; Failed if it refuses."""
+        future = client.call_async(Trigger.Request())  # type: ignore[attr-defined]
+        self.wait(f'service {client.srv_name}', future.done, 10.0)  # type: ignore
+        res = future.result()
+        if not res.success:
+            raise Failed(f'{client.srv_name} refused: {res.message}')  # type: ignore
+        return str(res.message)
+
+    def set_param(self, name: str, value: object) -> None:
+        """Set one sim_rig parameter; Failed with the reason if refused."""
+        future = self.params.set_parameters([Parameter(name, value=value)])
+        self.wait(f'parameter {name}', future.done, 10.0)
+        result = future.result().results[0]
+        if not result.successful:
+            raise Failed(f'sim_rig refused {name}={value!r}: {result.reason}')
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown()
+
+
+def _say(msg: str) -> None:
+    print(f'[record_reference_bags] {msg}', flush=True)
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the working folder when inside it (the bag stores it)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def _metadata(bag: Path) -> dict[str, object]:
+    try:
+        doc = yaml.safe_load((bag / 'metadata.yaml').read_text())
+        return dict(doc['rosbag2_bagfile_information'])
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return {}
+
+
+def _recording_all(bag: Path, topics: list[str]) -> bool:
+    """True once the recorder lists every topic in the bag (it does when it subscribes)."""
+    entries = _metadata(bag).get('topics_with_message_count') or []
+    names = {e['topic_metadata']['name'] for e in entries}  # type: ignore[union-attr]
+    return all('/' + t.lstrip('/') in names for t in topics)
+
+
+def _has_rig_params(bag: Path) -> bool:
+    custom = _metadata(bag).get('custom_data') or {}
+    return '/sim_rig' in str(custom.get('his_control.node_parameters', ''))  # type: ignore
+
+
+def _check(out: Path, recorder_log: Path) -> Bag:
+    """The recorded bag, once the recorder has closed it, lost nothing and it reads whole."""
+    closing = [line for line in recorder_log.read_text().splitlines()
+               if line.startswith('mcap_recorder: closed')]
+    _say(closing[-1] if closing else 'the recorder did not report closing the bag')
+    lost = re.search(r'(\d+) lost$', closing[-1]) if closing else None
+    if lost is None or int(lost.group(1)) > 0:
+        raise Failed(f'{out}: the recorder lost messages (a busy machine?): '
+                     f'{closing[-1] if closing else "no closing report"}')
+    bag = read_bag(out)
+    if not bag.ok:
+        raise Failed(f'{out}: the bag did not close cleanly: '
+                     f'{"; ".join(str(d) for d in bag.damage)}')
+    return bag
+
+
+def record(mode: str, out: Path, rtf: float, duration_s: float, domain: int,
+           log_dir: Path) -> Path:
+    """Record one passive drop test of ``mode`` into the bag folder ``out``."""
+    previous = out.with_name(out.name + '.previous')
+    if previous.exists():
+        shutil.rmtree(previous)
+    previous.parent.mkdir(parents=True, exist_ok=True)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    op = None
+    try:
+        with Graph(domain, log_dir / mode) as graph:
+            graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
+                        params={'publish_clock': True, 'real_time_factor': rtf})
+            op = Operator(ctx, graph)
+            op.wait('sim_rig services', lambda: op.drop.service_is_ready()
+                    and op.params.services_are_ready(), 30.0)
+            op.set_param('drop.mode', mode)
+            op.trigger(op.reset)
+            description = (f'Reference bag: passive {mode} drop test of the simulated rig '
+                           f'(sim_rig, real_time_factor {rtf:g}, {duration_s:g} s of rig time '
+                           'after the drop), recorded by tools/record_reference_bags.py.')
+            # The recorder writes into the final folder name; the previous bag waits
+            # aside until the new one is complete.
+            if out.exists():
+                shutil.move(str(out), str(previous))
+            recorder = graph.start('mcap_recorder', params={
+                'topics': ','.join(TOPICS),
+                'output': _shown(out.parent / out.name),
+                'use_sim_time': True, 'description': description,
+                'discovery_period_s': 0.2, 'chunk_interval_s': 0.5,
+                'parameter_timeout_s': 10.0, 'qos_depth': 5000})
+            op.wait('the recorder to subscribe', lambda: _recording_all(out, TOPICS), 30.0)
+            # Rest before the drop: the recorder has subscribed, its matches take a moment.
+            start = op.t_ns
+            op.wait('1.5 s of rest', lambda: op.t_ns - start >= 3 * NS // 2, 20.0)
+            _say(f'{mode}: {op.trigger(op.drop)}')
+            op.wait('the drop', lambda: op.drop_ns is not None, 30.0)
+            drop_ns = op.drop_ns or 0
+            # A margin: the recorder may lag the rig by a few tens of ms (wall) at SIGINT.
+            op.wait(f'{duration_s:g} s after the drop',
+                    lambda: op.t_ns - drop_ns >= (duration_s + 1.5) * NS,
+                    duration_s / rtf * 3 + 30)
+            # The recorder fetches the nodes' parameters as it discovers them, meanwhile:
+            # they must be in the bag (metadata.yaml is rewritten when they arrive).
+            op.wait('sim_rig parameters in the bag', lambda: _has_rig_params(out), 15.0)
+        bag = _check(out, recorder.log_path)
+    except BaseException:
+        if previous.exists():                # keep the previous bag when this one failed
+            shutil.rmtree(out, ignore_errors=True)
+            shutil.move(str(previous), str(out))
+        raise
+    finally:
+        if op is not None:
+            op.close()
+        rclpy.try_shutdown(context=ctx)
+    shutil.rmtree(previous, ignore_errors=True)
+    size = sum(f.stat().st_size for f in out.iterdir())
+    _say(f'{out}: {len(bag.messages)} messages on {len(bag.topics)} topics, '
+         f'{size / 1024:.0f} KiB')
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Record both reference bags; the exit code says whether it worked."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--out', type=Path, default=ROOT / 'bags' / 'reference',
+                        help='folder for passive_step/ and passive_release/')
+    parser.add_argument('--speed', type=float, default=3.0,
+                        help='real-time factor (3: 6 topics at 600 msg/s each, which the '
+                        'Python recorder keeps up with on a busy 2-core machine; 5 works on '
+                        'an idle one)')
+    parser.add_argument('--duration', type=float, default=8.0,
+                        help='rig seconds recorded after each drop (8)')
+    parser.add_argument('--attempts', type=int, default=3,
+                        help='tries per bag: a bag with lost messages is recorded again (3)')
+    args = parser.parse_args(argv)
+    domain = free_domain_id()
+    with tempfile.TemporaryDirectory(prefix='refbags_') as logs:
+        for mode in ('step', 'release'):
+            for attempt in range(1, args.attempts + 1):
+                try:
+                    record(mode, args.out / f'passive_{mode}', args.speed, args.duration,
+                           domain, Path(logs))
+                    break
+                except (Failed, RuntimeError) as exc:
+                    _say(f'attempt {attempt} of {args.attempts} failed: {exc}')
+            else:
+                _say(f'FAILED: no complete {mode} bag; try a lower --speed')
+                return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
