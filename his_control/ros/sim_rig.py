@@ -73,6 +73,10 @@ class SimRigNode(Node):
         self._published = 0
         self._last_error = ''
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        if not p.publish_clock:
+            # Real time: the rig's time line starts now, after the set-up (sizing the drop
+            # moment takes a while), so sample stamps agree with every other node's clock.
+            self.rig.t_ns = self.get_clock().now().nanoseconds
         self._wall_start = self._wall.now().nanoseconds
         self._sim_start = self.rig.t_ns
         if p.publish_clock:

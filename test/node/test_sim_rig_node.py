@@ -16,7 +16,7 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, joint_state  # noqa: E402
+from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, joint_state, stamp_to_ns  # noqa: E402
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
 
 
@@ -64,6 +64,10 @@ def test_publishes_samples_and_follows_commands(ros_context: Any, executor: Any)
                       and len(probe.msgs['truth']) > 20 and len(probe.msgs['p1']) > 5, 10.0)
     left = probe.msgs['left'][-1]
     assert left.header.frame_id == 'lvdt_left' and abs(left.vector.x) < 0.1   # at rest: noise
+    # Real time: sample stamps agree with the other nodes' clocks (a 0.2 s offset once made
+    # every estimate look stale to the controller's watchdog).
+    age_s = (probe.node.get_clock().now().nanoseconds - stamp_to_ns(left.header.stamp)) / 1e9
+    assert -0.01 < age_s < 0.05
     assert probe.msgs['p1'][-1].fluid_pressure == pytest.approx(2.0e5, rel=1e-3)
     # Command the motor at 30 rad/s for 0.5 s, refreshing the command like a controller.
     start = time.monotonic()
