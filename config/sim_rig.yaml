@@ -8,6 +8,8 @@ sim_rig:
     real_time_factor: 1.0              # >1 needs publish_clock: true
     publish_clock: false
     disturbance_timeout_s: 0.5
+    lockstep: false                    # sim time: wait for the command of each sample
+    lockstep_timeout_s: 0.1            # wall seconds, then step on (counted as a miss)
     actuator:                          # (interp.) motor + 5 mm/rev ball screw
       speed_time_constant_s: 0.01
       max_speed_rad_s: 314.0           # 3000 rpm

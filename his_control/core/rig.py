@@ -94,6 +94,11 @@ class SimRigParams(Params):
                                 'nodes and faster than real time)')
     disturbance_timeout_s: float = param(0.5, 'a disturbance moment older than this is '
                                          'dropped to zero', lo=1e-3, hi=100.0)
+    lockstep: bool = param(False, 'sim time only: after each sample wait for a speed command '
+                           'stamped at or after it before stepping on (a closed loop that '
+                           'runs faster than real time without the graph\'s latency)')
+    lockstep_timeout_s: float = param(0.1, 'lockstep: wall time to wait for the command, '
+                                      'then step on and count a miss', lo=1e-3, hi=10.0)
     actuator: ActuatorParams = nested(ActuatorParams)
     circuit: CircuitParams = nested(CircuitParams)
     lvdt: LvdtSimParams = nested(LvdtSimParams)
@@ -109,6 +114,8 @@ class SimRigParams(Params):
         if self.real_time_factor != 1.0 and not self.publish_clock:
             raise ConfigError(f'real_time_factor={self.real_time_factor}: running off real '
                               'time needs publish_clock: true')
+        if self.lockstep and not self.publish_clock:
+            raise ConfigError('lockstep needs publish_clock: true (it runs on sim time)')
 
     @property
     def steps_per_publish(self) -> int:

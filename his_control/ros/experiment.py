@@ -158,8 +158,11 @@ def start_graph(graph: Graph, rtf: float) -> None:
     """Start the five node processes with their config files."""
     sim_time = rtf != 1.0
     common = {'use_sim_time': sim_time}
+    # In sim time the rig runs in lock step with the controller: it waits for the command of
+    # each sample, so the graph's latency does not grow with the speed-up.
     graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
-                params={'publish_clock': sim_time, 'real_time_factor': rtf})
+                params={'publish_clock': sim_time, 'real_time_factor': rtf,
+                        'lockstep': sim_time})
     for side in ('left', 'right'):
         graph.start('lvdt_driver', name=f'lvdt_{side}',
                     params_files=[config_path('lvdt_driver.yaml')],

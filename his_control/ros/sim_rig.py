@@ -71,6 +71,8 @@ class SimRigNode(Node):
         self._publish_ns = p.steps_per_publish * self.rig.dt_ns
         self._overruns = 0
         self._published = 0
+        self._lockstep_misses = 0
+        self._waiting_since = 0
         self._last_error = ''
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         if not p.publish_clock:
@@ -143,8 +145,11 @@ class SimRigNode(Node):
         steps = p.steps_per_publish
         if p.publish_clock:
             for _ in range(self._per_tick):
+                if p.lockstep and not self._lockstep_ready(p):
+                    return
                 self.rig.step(steps)
                 self._publish(self.rig.outputs())
+                self._waiting_since = self._wall.now().nanoseconds
             return
         behind = (self._wall.now().nanoseconds - self._wall_start) - \
             (self.rig.t_ns - self._sim_start)
@@ -156,6 +161,18 @@ class SimRigNode(Node):
         for _ in range(due):
             self.rig.step(steps)
             self._publish(self.rig.outputs())
+
+    def _lockstep_ready(self, p: SimRigParams) -> bool:
+        """True when the command for the last sample is in, or the wait timed out."""
+        if self._published == 0:
+            return True
+        stamp = self.rig.command_gate.stamp_ns
+        if stamp is not None and stamp >= self.rig.t_ns:
+            return True
+        if self._wall.now().nanoseconds - self._waiting_since > p.lockstep_timeout_s * NS:
+            self._lockstep_misses += 1
+            return True
+        return False
 
     def _publish(self, out: RigOutputs) -> None:
         stamp = ns_to_stamp(out.t_ns)
@@ -209,6 +226,7 @@ class SimRigNode(Node):
             'real_time_factor': f'{sim_s / wall_s:.3f}' if wall_s > 0 else 'n/a',
             'samples_published': self._published,
             'overruns': self._overruns,
+            'lockstep_misses': self._lockstep_misses,
             'commands_rejected': gate.rejected,
             'command_timed_out': gate.timed_out,
             'disturbances_rejected': self.rig.disturbance_gate.rejected,

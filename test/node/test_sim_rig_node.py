@@ -146,3 +146,25 @@ def test_bad_model_file_refused(ros_context: Any, tmp_path: Any) -> None:
     with pytest.raises(HisControlError, match='improper'):
         SimRigNode(context=ros_context,
                    parameter_overrides=[Parameter('model_file', value=str(bad))])
+
+
+def test_lockstep_waits_for_the_command_of_each_sample(ros_context: Any,
+                                                       executor: Any) -> None:
+    rig = make_rig(ros_context, executor, publish_clock=True, real_time_factor=10.0,
+                   lockstep=True, lockstep_timeout_s=0.2)
+    probe = Probe(ros_context, executor)
+    answered: list[int] = []
+
+    def answer(msg: JointState) -> None:      # a controller: one command per sample
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        probe.command(0.0, stamp)
+        answered.append(stamp)
+    sub = probe.node.create_subscription(JointState, 'sim/truth', answer, STATE_QOS)
+    assert spin_until(executor, lambda: len(answered) > 200, 20.0)
+    assert rig._lockstep_misses <= 1                     # the first sample may wait
+    # Without answers the rig steps on only after each timeout, and counts the misses.
+    probe.node.destroy_subscription(sub)
+    n, start = len(probe.msgs['truth']), time.monotonic()
+    assert spin_until(executor, lambda: rig._lockstep_misses >= 3, 5.0)
+    samples_per_s = (len(probe.msgs['truth']) - n) / (time.monotonic() - start)
+    assert samples_per_s < 1.0 / 0.2 + 2.0
