@@ -48,8 +48,8 @@ def main() -> None:
         ctrl.offer_piston(0.001, state['t'])
         ctrl.on_estimate(state['t'], True, np.array([0.01, 0.0]))
     rows.append(('controller step', timed(control_step, n)))
-    chain = ControlChain(ChainParams(controller=from_flat(LqrControllerParams,
-                                                         {'mode': 'active'})), t0, rig.t_ns)
+    active = from_flat(LqrControllerParams, {'mode': 'active'})
+    chain = ControlChain(ChainParams(controller=active), t0, rig.t_ns)
 
     def chain_step() -> None:
         rig.step(5)

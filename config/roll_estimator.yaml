@@ -1,7 +1,7 @@
 # roll_estimator: Kalman roll estimator on the identified plant (DESIGN.md section 4).
 # SI units unless the name says otherwise. Every float has a decimal point (ROS refuses an
-# integer for a double). Live: the noises, the gate, the timeouts, the pairing tolerance, the
-# initial sigmas and the piston extrapolation; the rest take effect at start only.
+# integer for a double). Live: the noises, the gate, the jump test, the timeouts, the pairing
+# tolerance, the initial sigmas and the piston extrapolation; the rest take effect at start only.
 roll_estimator:
   ros__parameters:
     model_file: models/paper_t0.yaml    # plant, looked up in this config folder
@@ -18,10 +18,13 @@ roll_estimator:
     disturbance_random_walk_nm_per_sqrt_s: 10.0
     initial_roll_sigma_rad: 0.1
     initial_rate_sigma_rad_s: 1.0
-    initial_disturbance_sigma_nm: 100.0
+    initial_disturbance_sigma_nm: 100.0 # also the prior sigma of a jump of d
     gate_sigma: 5.0                     # normalised innovation gate
-    max_consecutive_outliers: 20        # then restart from the measurements
-    jump_outliers: 3                    # this many rejections in a row: a sudden change (drop)
+    outlier_timeout_s: 0.05             # every measurement rejected this long: restart
+    jump_window_s: 0.05                 # onsets of a step of d (a drop) searched this far back
+    jump_confirm_s: 0.025               # declared once seen this long (T0 undershoots 18 ms)
+    jump_sigma: 5.0                     # evidence needed: 2 ln(Bayes factor) >= this^2
+    jump_outlier_sigma: 3.0             # a rejected measurement costs no-jump this^2, not its NIS
     warmup_updates: 10                  # accepted measurements before the estimate is valid
     measurement_timeout_s: 0.05         # then predict only
     invalid_timeout_s: 0.5              # then estimate_valid = 0

@@ -9,6 +9,7 @@ with like.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,4 +135,17 @@ def write_report(out: Path, runs: list[DropRun]) -> Path:
         '(2 % of its event size) around the final value.', '']
     path = out / 'README.md'
     path.write_text('\n'.join(lines) + '\n')
+    (out / 'results.json').write_text(json.dumps(
+        {mode: [result_dict(r) for r in results] for mode, results in by_mode.items()},
+        indent=2))
     return path
+
+
+def result_dict(r: DropResult) -> dict[str, object]:
+    """One drop result as plain numbers (SI, roll in degrees), for results.json."""
+    m = r.metrics
+    return {'label': r.label, 'peak_roll_deg': m.peak, 'peak_time_s': m.peak_time_s,
+            'settling_time_s': m.settling_time_s, 'settling_band_deg': m.band,
+            'final_roll_deg': m.final, 'max_travel_m': r.max_travel_m,
+            'max_motor_speed_rad_s': r.max_speed_rad_s, 'peak_pressure_pa': r.peak_pressure_pa,
+            'estimate_rms_error_rad': r.estimate_rms_error_rad}

@@ -29,11 +29,46 @@ than ``1 / predict_rate_hz``, each with its own piston input. While measurements
 :meth:`RollKalmanFilter.predict_only` gives predictions from the last posterior (the node calls
 it at ``predict_rate_hz``); they never change what the next measurement is fused with.
 
-Gate: a measurement with ``NIS = y^2 / S > gate_sigma^2`` is counted and not used. Because a
-drop test is a sudden step of d that the random walk cannot follow at once, ``jump_outliers``
-rejections in a row are taken as a jump of d: the filter goes back ``jump_lookback`` accepted
-measurements, widens d by its initial variance and fuses everything since again. Lasting
-disagreement (``max_consecutive_outliers``) restarts the filter.
+Gate: a measurement with ``NIS = y^2 / S > gate_sigma^2`` is counted and not used.
+
+Jumps: a drop test is a sudden step of d that the random walk cannot follow at once (and the
+T0 plant, zero at +109 rad/s, first rolls the rig the wrong way for 18 ms). So at every
+measurement the filter also tests the hypothesis that d stepped by an unknown ``nu`` right
+after one of the measurements of the last ``jump_window_s`` (the generalised likelihood ratio
+test of Willsky and Jones, here with the prior ``nu ~ N(0, sigma_J^2)``, ``sigma_J =
+initial_disturbance_sigma_nm``: a Bayes factor). A step at ``theta`` adds ``G_k nu`` to the
+innovation of every later measurement k; the signature ``G_k = H (a_k - b_k)`` follows from
+the true state's deviation (``a = e_d`` at theta, then ``a <- Phi a``) and the filter's
+reaction to it (``b = 0``, ``b <- Phi b``, after a fused measurement ``b <- b + K G``). Over
+the m measurements since theta, with ``beta = sum G y / S``, ``c = sum G^2 / S``,
+``q = sum y^2 / S``::
+
+    2 ln BF = beta^2 / (c + sigma_J^-2) - ln(1 + sigma_J^2 c) - sum_rejected max(0, NIS - k^2)
+    nu_hat  = beta / (c + sigma_J^-2),      r = q - 2 nu_hat beta + nu_hat^2 c  (residual)
+
+The last term prices a measurement the gate rejected as a possible outlier: without a jump it
+costs ``k^2 = jump_outlier_sigma^2``, not its NIS, so a short burst of outliers is no evidence
+of a jump (a drop's evidence comes from measurements the gate accepts). A jump is declared at
+the onset with the largest Bayes factor among those with ``2 ln BF >= jump_sigma^2``, at
+least ``jump_confirm_s`` and two measurements since the onset, and a residual that a step
+explains: ``r`` within the chi-square bound with m - 1 degrees of freedom at the gate's tail
+probability ``P(chi2_1 > gate_sigma^2)``. The confirmation time must exceed the wrong-way
+start: within it a later onset fits the step with the wrong sign (a negative step first
+rolls the rig up), and a burst of spikes looks like the start of a large step. A spike or a
+burst of spikes is refused (no step of d makes the roll jump and come back), and so is a
+lasting sensor step (no step of d makes the roll step).
+
+At a jump the filter goes back to its posterior at the onset, widens d by ``sigma_J^2`` and
+fuses every measurement since again, gated: the fit starts where the step did, however many
+samples the window holds, and a spike inside stays rejected. The hypotheses are then built
+again from the measurements after the onset, so a later jump can refine this one. Windows
+and times are in seconds and the test in likelihoods, so it behaves alike at any sample
+rate. Jumps need the disturbance state (``estimate_disturbance``); ``jump_window_s: 0``
+turns them off.
+
+Lasting disagreement: when every measurement has been rejected for ``outlier_timeout_s``
+since the last accepted one (and at least two in a row), the filter restarts from the
+measurements.
 
 Resets (state and covariance to the initial ones, counted by reason): a stamp before the last
 measurement (a looping bag), a measurement after more than ``invalid_timeout_s`` without one, a
@@ -48,10 +83,12 @@ from __future__ import annotations
 import bisect
 import math
 from collections import OrderedDict, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 import scipy.linalg
+import scipy.stats
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
@@ -116,19 +153,31 @@ class RollEstimatorParams(Params):
     initial_rate_sigma_rad_s: float = param(1.0, 'initial 1 sigma of x2..xn (x2: roll rate '
                                             'less b1 w, rad/s; higher states in their units)',
                                             lo=0.0, lo_open=True, hi=1e4)
-    initial_disturbance_sigma_nm: float = param(100.0, 'initial 1 sigma of the disturbance',
+    initial_disturbance_sigma_nm: float = param(100.0, 'initial 1 sigma of the disturbance; '
+                                                'also the prior 1 sigma of a jump of it',
                                                 lo=0.0, lo_open=True, hi=1e6)
     gate_sigma: float = param(5.0, 'innovation gate: a measurement whose normalised '
-                              'innovation exceeds this many sigma is rejected',
+                              'innovation exceeds this many sigma is rejected; its tail '
+                              'probability also bounds the residual of a jump',
                               lo=1.0, hi=1000.0)
-    max_consecutive_outliers: int = param(20, 'after this many rejections in a row the '
-                                          'filter restarts from the measurements',
-                                          lo=1, hi=1000000)
-    jump_outliers: int = param(2, 'this many rejections in a row are a sudden change of the '
-                               'disturbance (a drop), not outliers (0: off)', lo=0, hi=1000000)
-    jump_lookback: int = param(5, 'at a jump the filter goes back this many accepted '
-                               'measurements, widens the disturbance by its initial variance '
-                               'and fuses everything since again', lo=0, hi=1000)
+    outlier_timeout_s: float = param(0.05, 'after rejecting every measurement (two or more) '
+                                     'for this long since the last accepted one, the filter '
+                                     'restarts from the measurements', lo=1e-3, hi=60.0)
+    jump_window_s: float = param(0.05, 'a step of the disturbance (a drop) is searched for '
+                                 'with its onset up to this far back; 0: no jump test',
+                                 lo=0.0, hi=1.0)
+    jump_confirm_s: float = param(0.025, 'a step of the disturbance is declared only once it '
+                                  'has been seen this long after its onset: longer than the '
+                                  'wrong-way start of a non-minimum-phase plant (T0: 18 ms), '
+                                  'within which a later onset fits it with the wrong sign',
+                                  lo=0.0, hi=1.0)
+    jump_sigma: float = param(5.0, 'a step of the disturbance is declared when the evidence '
+                              'for it, 2 ln(Bayes factor), exceeds this squared',
+                              lo=1.0, hi=1000.0)
+    jump_outlier_sigma: float = param(3.0, 'in the jump test a rejected measurement may be an '
+                                      'outlier: without a jump it costs this squared, not its '
+                                      'NIS (2 ln(1/p), p = 1 %: 3.0), so a short burst of '
+                                      'outliers is no evidence of a jump', lo=0.0, hi=1000.0)
     warmup_updates: int = param(10, 'accepted measurements after a (re)start before the '
                                 'estimate is flagged valid', lo=1, hi=1000000)
     measurement_timeout_s: float = param(0.05, 'after this without measurements: predict '
@@ -143,15 +192,18 @@ class RollEstimatorParams(Params):
         if self.invalid_timeout_s <= self.measurement_timeout_s:
             raise ConfigError(f'invalid_timeout_s={self.invalid_timeout_s} must exceed '
                               f'measurement_timeout_s={self.measurement_timeout_s}')
+        if self.jump_window_s > 0.0 and self.jump_confirm_s >= self.jump_window_s:
+            raise ConfigError(f'jump_confirm_s={self.jump_confirm_s} must be shorter than '
+                              f'jump_window_s={self.jump_window_s}')
 
 
 #: Parameters that may change while running; the others shape the filter and need a restart.
 LIVE_PARAMS = frozenset({
     'measurement_noise_rad', 'process_noise_nm_sqrt_s', 'disturbance_random_walk_nm_per_sqrt_s',
-    'gate_sigma', 'max_consecutive_outliers', 'jump_outliers', 'warmup_updates',
-    'measurement_timeout_s', 'invalid_timeout_s', 'pair_tolerance_s', 'initial_roll_sigma_rad',
-    'initial_rate_sigma_rad_s', 'initial_disturbance_sigma_nm', 'piston_speed_source',
-    'max_extrapolation_s'})
+    'gate_sigma', 'outlier_timeout_s', 'jump_window_s', 'jump_confirm_s', 'jump_sigma',
+    'jump_outlier_sigma', 'warmup_updates', 'measurement_timeout_s', 'invalid_timeout_s',
+    'pair_tolerance_s', 'initial_roll_sigma_rad', 'initial_rate_sigma_rad_s',
+    'initial_disturbance_sigma_nm', 'piston_speed_source', 'max_extrapolation_s'})
 
 
 def check_live_change(old: RollEstimatorParams, new: RollEstimatorParams) -> None:
@@ -384,7 +436,11 @@ class RollEstimate:
 
 @dataclass
 class FilterStats:
-    """Counters since start (never reset, so rates can be taken from differences)."""
+    """Counters since start (never reset, so rates can be taken from differences).
+
+    ``jumps``: steps of d detected (each replayed from its onset); the replay re-counts the
+    verdicts it changes in ``updates`` and ``outliers``.
+    """
 
     updates: int = 0
     outliers: int = 0
@@ -398,6 +454,158 @@ class FilterStats:
     def total_resets(self) -> int:
         """Resets for every reason."""
         return sum(self.resets.values())
+
+
+@dataclass(frozen=True)
+class _Fused:
+    """One predict-gate-update: prior innovation ``y`` (rad), its variance ``s`` (rad^2),
+    ``nis``, the verdict, the transition since the previous measurement ``phi`` (n_x, n_x)
+    and the gain ``gain`` (n_x,) if the measurement was fused."""
+
+    y: float
+    s: float
+    nis: float
+    accepted: bool
+    phi: FloatArray
+    gain: FloatArray | None
+
+
+@dataclass(frozen=True)
+class _Measurement:
+    """A measurement kept while it is in the jump window, with the filter after it.
+
+    ``x`` (n_x, 1), ``P`` (n_x, n_x): the posterior (the prior if rejected); ``t_accepted_ns``
+    and ``in_row``: the last accepted stamp and the rejections in a row at that point.
+    """
+
+    t_ns: int
+    z_rad: float
+    accepted: bool
+    nis: float
+    x: FloatArray
+    P: FloatArray
+    t_accepted_ns: int | None
+    in_row: int
+
+
+class JumpBank:
+    """Step hypotheses for d, one per onset in the jump window (module docstring, Jumps).
+
+    Row i: d steps by ``nu`` right after the measurement at ``t_ns[i]``. ``a`` (N, n_x) is the
+    true state's deviation per unit ``nu``, ``b`` (N, n_x) the filter estimate's, and
+    ``beta`` (1/(N·m)), ``c`` (1/(N·m)^2), ``q``, ``excess``, ``m`` (N,) the sums over the
+    measurements since the onset: ``sum G y / S``, ``sum G^2 / S``, ``sum y^2 / S``, the NIS
+    of rejected ones beyond the outlier cost, and their number; ``G = H (a - b)``
+    (rad/(N·m)) is the innovation signature. Rows are kept oldest first in preallocated
+    arrays, so adding one and dropping the oldest cost no copy of the others.
+    """
+
+    _BETA, _C, _Q, _EXCESS, _M = range(5)
+
+    def __init__(self, direction: FloatArray, H: FloatArray, capacity: int = 64) -> None:
+        """``direction`` (n_x,): the state change of a unit step (e_d); ``H`` (1, n_x)."""
+        self._e_d = np.array(direction, dtype=float)
+        self._h = np.array(H[0], dtype=float)
+        n = self._e_d.size
+        self._a = np.zeros((capacity, n))
+        self._b = np.zeros((capacity, n))
+        self._sums = np.zeros((capacity, 5))
+        self._t = np.zeros(capacity, dtype=np.int64)
+        self._lo = 0
+        self._hi = 0
+
+    def clear(self) -> None:
+        """No hypotheses."""
+        self._lo = self._hi = 0
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    @property
+    def t_ns(self) -> NDArray[np.int64]:
+        """Onset stamps (ns), oldest first, shape (N,)."""
+        return self._t[self._lo:self._hi]
+
+    @property
+    def m(self) -> NDArray[np.int64]:
+        """Measurements since each onset, shape (N,)."""
+        return self._sums[self._lo:self._hi, self._M].astype(np.int64)
+
+    def observe(self, phi: FloatArray, y: float, s: float, gain: FloatArray | None,
+                excess: float = 0.0) -> None:
+        """A measurement: the filter's transition since the previous one ``phi`` (n_x, n_x),
+        its prior innovation ``y`` (rad) of variance ``s`` (rad^2), its gain (n_x,) if fused,
+        and for a rejected one ``excess``, the part of its NIS that the no-jump hypothesis
+        does not pay (to it the measurement may be an outlier).
+        """
+        lo, hi = self._lo, self._hi
+        if lo == hi:
+            return
+        a = self._a[lo:hi] @ phi.T
+        b = self._b[lo:hi] @ phi.T
+        g = (a - b) @ self._h
+        sums = self._sums[lo:hi]
+        sums[:, self._BETA] += g * (y / s)
+        sums[:, self._C] += g * g / s
+        sums[:, self._Q] += y * y / s
+        sums[:, self._EXCESS] += excess
+        sums[:, self._M] += 1.0
+        if gain is not None:
+            b += np.outer(g, gain)
+        self._a[lo:hi] = a
+        self._b[lo:hi] = b
+
+    def add_onset(self, t_ns: int) -> None:
+        """A new hypothesis: the step right after the newest measurement, at ``t_ns``."""
+        if self._hi == self._t.size:
+            n = len(self)
+            if 2 * n > self._t.size:     # full: twice the room
+                self._a = np.concatenate([self._a, np.zeros_like(self._a)])
+                self._b = np.concatenate([self._b, np.zeros_like(self._b)])
+                self._sums = np.concatenate([self._sums, np.zeros_like(self._sums)])
+                self._t = np.concatenate([self._t, np.zeros_like(self._t)])
+            for arr in (self._a, self._b, self._sums, self._t):
+                arr[:n] = arr[self._lo:self._hi]
+            self._lo, self._hi = 0, n
+        i = self._hi
+        self._a[i] = self._e_d
+        self._b[i] = 0.0
+        self._sums[i] = 0.0
+        self._t[i] = t_ns
+        self._hi += 1
+
+    def drop_oldest(self, k: int) -> None:
+        """Forget the ``k`` oldest hypotheses (their onsets left the window)."""
+        self._lo = min(self._lo + max(k, 0), self._hi)
+
+    def evidence(self, sigma_nm: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per hypothesis: ``2 ln BF``, the step ``nu_hat`` (N·m) and the residual ``r``.
+
+        The Bayes factor is against no jump, with the prior ``nu ~ N(0, sigma_nm^2)`` and
+        rejected measurements priced as outliers (less ``excess``); shapes (N,).
+        """
+        sums = self._sums[self._lo:self._hi]
+        beta, c, q = sums[:, self._BETA], sums[:, self._C], sums[:, self._Q]
+        prec = 1.0 / sigma_nm ** 2
+        lbf2 = beta ** 2 / (c + prec) - np.log1p(c / prec) - sums[:, self._EXCESS]
+        nu = beta / (c + prec)
+        resid = q - 2.0 * nu * beta + nu * nu * c
+        return lbf2, nu, resid
+
+    def detect(self, sigma_nm: float, threshold: float, latest_onset_ns: int,
+               bounds: Callable[[NDArray[np.int64]], FloatArray]) -> int | None:
+        """The row of the most likely step with its onset no later than ``latest_onset_ns``,
+        at least two measurements since, ``2 ln BF >= threshold`` and a residual within
+        ``bounds(m - 1)``; None if there is none."""
+        lbf2, _nu, resid = self.evidence(sigma_nm)
+        m = self.m
+        ok = (m >= 2) & (self.t_ns <= latest_onset_ns) & (lbf2 >= threshold)
+        if not np.any(ok):
+            return None
+        ok &= resid <= bounds(np.maximum(m - 1, 0))
+        if not np.any(ok):
+            return None
+        return int(np.argmax(np.where(ok, lbf2, -np.inf)))
 
 
 class RollKalmanFilter:
@@ -440,6 +648,12 @@ class RollKalmanFilter:
         self.stats = FilterStats()
         self.kf = KalmanFilter(dim_x=n, dim_z=1, dim_u=1)
         self._cache: OrderedDict[int, tuple[FloatArray, FloatArray, FloatArray]] = OrderedDict()
+        self._bounds = np.zeros(0)
+        self._bounds_gate = math.nan
+        # A jump is a unit step of d; without d there is no jump test (a zero direction).
+        self._jump_direction = np.zeros(n)
+        if aug:
+            self._jump_direction[n_p] = 1.0
         self._restart()
 
     # --- model and discretisation ----------------------------------------------------------
@@ -473,12 +687,10 @@ class RollKalmanFilter:
         return out
 
     def jump_covariance(self) -> FloatArray:
-        """Added to P at a detected jump: d's initial variance (no d: all of P0), (n_x, n_x)."""
-        p0 = self.initial_covariance()
-        if not self.params.estimate_disturbance:
-            return p0
-        out = np.zeros_like(p0)
-        out[self.n_plant, self.n_plant] = p0[self.n_plant, self.n_plant]
+        """Added to P at a jump's onset: ``sigma_J^2`` on d (zero without d), (n_x, n_x)."""
+        out = np.zeros((self.n_x, self.n_x))
+        if self.params.estimate_disturbance:
+            out[self.n_plant, self.n_plant] = self.params.initial_disturbance_sigma_nm ** 2
         return out
 
     def initial_covariance(self) -> FloatArray:
@@ -515,11 +727,11 @@ class RollKalmanFilter:
         self._t_accepted: int | None = None
         self._post: tuple[FloatArray, FloatArray] | None = None
         self._accepted_since_reset = 0
-        # The last accepted measurements (t, z) with their posteriors, for a jump's replay,
-        # and the measurements rejected since the last accepted one.
-        self._history: deque[tuple[int, float, FloatArray, FloatArray]] = deque(
-            maxlen=self.params.jump_lookback + 1)
-        self._streak: list[tuple[int, float]] = []
+        self._in_row = 0                   # measurements rejected since the last accepted one
+        # The measurements of the jump window with their posteriors (the onsets a jump can
+        # be replayed from), and the step hypotheses for them, row for row.
+        self._window: deque[_Measurement] = deque()
+        self.jump_bank = JumpBank(self._jump_direction, self.H)
 
     def reset(self, reason: str) -> None:
         """State and covariance back to the initial ones; counted under ``reason``."""
@@ -536,11 +748,12 @@ class RollKalmanFilter:
         """Stamp of the last measurement processed (accepted or not)."""
         return self._t_meas
 
-    def _predict_span(self, t0_ns: int, t1_ns: int) -> None:
+    def _predict_span(self, t0_ns: int, t1_ns: int) -> FloatArray:
         """Predict from t0 to t1 in whole sub-steps of 1 / predict_rate_hz, then the rest.
 
         Whole sub-steps hit the Phi/Gamma/Q cache, so a long gap costs one new
-        discretisation, not one per sub-step.
+        discretisation, not one per sub-step. Returns the transition over the span, Phi
+        (n_x, n_x), the product of the sub-steps' (for the jump signatures).
         """
         span = t1_ns - t0_ns
         step = max(1, int(round(NS / self.params.predict_rate_hz)))
@@ -548,14 +761,17 @@ class RollKalmanFilter:
         # actuator states the input is held anyway, which ZOH integrates exactly.
         if span > step * _MAX_SUBSTEPS:
             step = -(-span // _MAX_SUBSTEPS)
+        total = np.eye(self.n_x)
         prev = t0_ns
         while prev < t1_ns:
             t = min(prev + step, t1_ns)
             phi, gam, q = self.discretise(t - prev)
             self.kf.predict(u=np.array([[self.known_input_nm(prev, t)]]), B=gam, F=phi, Q=q)
+            total = phi @ total
             prev = t
         self.kf.P = 0.5 * (self.kf.P + self.kf.P.T)
         self._kf_t = t1_ns
+        return total
 
     def _restore_posterior(self) -> None:
         if self._post is not None and self._kf_t != self._t_meas:
@@ -563,14 +779,19 @@ class RollKalmanFilter:
             self.kf.P = self._post[1].copy()
             self._kf_t = self._t_meas
 
+    @property
+    def jump_test_on(self) -> bool:
+        """True when jumps of d are tested for (a disturbance state and a window)."""
+        return self.params.estimate_disturbance and self.params.jump_window_s > 0.0
+
     def update(self, t_ns: int, z_rad: float) -> RollEstimate:
         """Predict to ``t_ns`` and fuse the measured roll ``z_rad``; the estimate at ``t_ns``.
 
         Gate: the measurement is used when ``NIS = y^2 / S <= gate_sigma^2`` (y the
         innovation, ``S = H P H^T + R``); a rejected one is counted and not used (the
-        estimate is the prediction). ``jump_outliers`` rejections in a row are taken as a
-        sudden change of the disturbance (a drop test), not as outliers: see
-        :meth:`_replay_jump`. ``max_consecutive_outliers`` in a row restart the filter.
+        estimate is the prediction). Then the jump test (module docstring): when it finds a
+        step of d, the filter is replayed from its onset (:meth:`_replay_jump`). Rejections
+        for ``outlier_timeout_s`` since the last accepted measurement restart the filter.
         """
         if not math.isfinite(z_rad):
             raise SampleError(f'non-finite roll measurement {z_rad}')
@@ -580,79 +801,135 @@ class RollKalmanFilter:
         elif self._t_accepted is not None and \
                 t_ns - self._t_accepted > p.invalid_timeout_s * NS:
             self.reset('stale')
-        first = self._t_meas is None
         self._restore_posterior()
-        y, nis, accepted = self._process(t_ns, z_rad, gate=not first)
-        if accepted:
-            self._streak.clear()
-        else:
-            self.stats.outliers += 1
-            self._streak.append((t_ns, z_rad))
-            if 0 < p.jump_outliers <= len(self._streak) and self._history:
-                y, nis, accepted = self._replay_jump()
-            if len(self._streak) >= p.max_consecutive_outliers:
-                # Lock-out: the model and the sensors disagree for good; start again from them.
-                self.reset('outliers')
-                y, nis, accepted = self._process(t_ns, z_rad, gate=False)
+        step = self._fuse(t_ns, z_rad, gate=self._t_meas is not None)
+        self._tally(t_ns, step.accepted, step.nis)
+        self._remember(t_ns, z_rad, step)
+        y, nis, accepted = step.y, step.nis, step.accepted
+        onset = self._jump_onset()
+        if onset is not None:
+            y, nis, accepted = self._replay_jump(onset)
+        if not accepted and self._in_row >= 2 and self._t_accepted is not None and \
+                t_ns - self._t_accepted >= p.outlier_timeout_s * NS:
+            # Lock-out: the model and the sensors disagree for good; start again from them.
+            self.reset('outliers')
+            step = self._fuse(t_ns, z_rad, gate=False)
+            self._tally(t_ns, True, step.nis)
+            self._remember(t_ns, z_rad, step)
+            y, nis, accepted = step.y, step.nis, step.accepted
         self._t_meas = t_ns
         self._post = (self.kf.x.copy(), self.kf.P.copy())
         return self._estimate(t_ns, False, z_rad, y, nis, accepted)
 
-    def _process(self, t_ns: int, z_rad: float, gate: bool,
-                 count: bool = True) -> tuple[float, float, bool]:
-        """Predict from the filter's time to ``t_ns``, gate, update: (y, NIS, accepted).
-
-        ``count`` False: a replayed measurement that was counted when it first came.
-        """
+    def _fuse(self, t_ns: int, z_rad: float, gate: bool) -> _Fused:
+        """Predict from the filter's time to ``t_ns``, gate, update (no bookkeeping)."""
+        phi = np.eye(self.n_x)
         if self._kf_t is not None and t_ns > self._kf_t:
-            self._predict_span(self._kf_t, t_ns)
+            phi = self._predict_span(self._kf_t, t_ns)
         self._kf_t = t_ns
         z_eff = z_rad - self.D * (-self.params.moment_gain_nm_per_m *
                                   self.piston.position_at(t_ns))
         y, s = self._innovation(z_eff)
         nis = y * y / s if s > 0.0 else math.inf
         if gate and not nis <= self.params.gate_sigma ** 2:
-            return y, nis, False
+            return _Fused(y, s, nis, False, phi, None)
         self.kf.update(np.array([[z_eff]]), R=self.R, H=self.H)
         self.kf.P = 0.5 * (self.kf.P + self.kf.P.T)
-        self._t_accepted = t_ns
-        self._history.append((t_ns, z_rad, self.kf.x.copy(), self.kf.P.copy()))
-        if count:
-            self._accepted_since_reset += 1
-            self.stats.updates += 1
+        return _Fused(y, s, nis, True, phi, np.array(self.kf.K[:, 0], dtype=float))
+
+    def _tally(self, t_ns: int, accepted: bool, nis: float, sign: int = 1) -> None:
+        """Count a measurement's verdict (``sign`` -1: take back a verdict a replay changes)."""
+        if accepted:
+            self._accepted_since_reset += sign
+            self.stats.updates += sign
             if math.isfinite(nis):
-                self.stats.nis_sum += nis
-                self.stats.nis_count += 1
-        return y, nis, True
+                self.stats.nis_sum += sign * nis
+                self.stats.nis_count += sign
+        else:
+            self.stats.outliers += sign
+        if sign > 0:
+            self._in_row = 0 if accepted else self._in_row + 1
+            if accepted:
+                self._t_accepted = t_ns
 
-    def _replay_jump(self) -> tuple[float, float, bool]:
-        """Back ``jump_lookback`` accepted measurements, widen, fuse all since then again.
+    def _remember(self, t_ns: int, z_rad: float, step: _Fused) -> None:
+        """Keep the measurement for the jump window; update the step hypotheses with it."""
+        if not self.jump_test_on:
+            if self._window:
+                self._window.clear()
+                self.jump_bank.clear()
+            return
+        if math.isfinite(step.y) and math.isfinite(step.s) and step.s > 0.0:
+            excess = 0.0 if step.accepted else \
+                max(step.nis - self.params.jump_outlier_sigma ** 2, 0.0)
+            self.jump_bank.observe(step.phi, step.y, step.s, step.gain, excess)
+        else:
+            self._window.clear()
+            self.jump_bank.clear()
+        self._window.append(_Measurement(t_ns, z_rad, step.accepted, step.nis,
+                                         self.kf.x.copy(), self.kf.P.copy(),
+                                         self._t_accepted, self._in_row))
+        self.jump_bank.add_onset(t_ns)
+        horizon = t_ns - int(round(self.params.jump_window_s * NS))
+        old = 0
+        while old < len(self._window) - 1 and self._window[old].t_ns < horizon:
+            old += 1
+        for _ in range(old):
+            self._window.popleft()
+        self.jump_bank.drop_oldest(old)
 
-        The change began before the gate tripped, and the filter has absorbed its first
-        samples the wrong way (for a non-minimum-phase plant such as T0, zero at +109 rad/s,
-        a step of d first rolls the rig the other way). Restarting from before them with the
-        disturbance widened (:meth:`jump_covariance`) fits the step from its start. Only d
-        is widened, so a burst of sensor spikes still fails the gate in the replay.
+    def _jump_onset(self) -> int | None:
+        """Index in the window of the onset of a detected jump of d, or None."""
+        if not self.jump_test_on or len(self._window) < 3:
+            return None
+        p = self.params
+        latest = self._window[-1].t_ns - int(round(p.jump_confirm_s * NS))
+        return self.jump_bank.detect(p.initial_disturbance_sigma_nm, p.jump_sigma ** 2,
+                                     latest, self._residual_bounds)
+
+    def _residual_bounds(self, dof: NDArray[np.int64]) -> FloatArray:
+        """Chi-square bounds for ``dof`` (>= 1) at the gate's tail probability, cached."""
+        gate = self.params.gate_sigma
+        need = int(dof.max(initial=0)) + 1
+        if self._bounds_gate != gate or self._bounds.size < need:
+            tail = math.erfc(gate / math.sqrt(2.0))     # P(chi2_1 > gate^2)
+            size = max(need, 2 * self._bounds.size, 64)
+            bounds = np.full(size, math.inf)
+            if tail > 0.0:                              # else every residual passes
+                bounds[1:] = scipy.stats.chi2.isf(tail, np.arange(1, size))
+            bounds[0] = 0.0
+            self._bounds = np.where(np.isnan(bounds), math.inf, bounds)
+            self._bounds_gate = gate
+        return self._bounds[dof]
+
+    def _replay_jump(self, onset: int) -> tuple[float, float, bool]:
+        """Back to the posterior at the onset, d widened, fuse every measurement since again.
+
+        The step began before it was found, and the filter has absorbed its first samples the
+        wrong way (for a non-minimum-phase plant such as T0, zero at +109 rad/s, a step of d
+        first rolls the rig the other way). Restarting from the onset with d widened
+        (:meth:`jump_covariance`) fits the step from its start. The replay is gated, so a
+        spike inside the window stays rejected; verdicts it changes are re-counted.
+        Returns (innovation, NIS, accepted) of the newest measurement.
         """
-        hist = list(self._history)
-        t0, _z0, x0, P0 = hist[0]
-        self.kf.x = x0.copy()
-        self.kf.P = P0 + self.jump_covariance()
-        self._kf_t = t0
-        self._history.clear()
-        self._history.append(hist[0])
+        window = list(self._window)
+        start = window[onset]
+        self.kf.x = start.x.copy()
+        self.kf.P = start.P + self.jump_covariance()
+        self._kf_t = start.t_ns
+        self._t_accepted, self._in_row = start.t_accepted_ns, start.in_row
         self.stats.jumps += 1
-        streak, self._streak = self._streak, []
-        result = (0.0, 0.0, False)
-        for t, z, _, _ in hist[1:]:
-            result = self._process(t, z, gate=False, count=False)
-        for t, z in streak:
-            result = self._process(t, z, gate=True)
-            if result[2]:
-                self.stats.outliers -= 1
-                self._streak.clear()
-            else:
-                self._streak.append((t, z))
+        # The hypotheses before were relative to the filter before the jump: they are built
+        # again for the onsets after this one, relative to the filter replayed.
+        self._window.clear()
+        self.jump_bank.clear()
+        result = (0.0, 0.0, False)     # not used: a detected onset has two measurements since
+        for m in window[onset + 1:]:
+            step = self._fuse(m.t_ns, m.z_rad, gate=True)
+            self._tally(m.t_ns, m.accepted, m.nis, sign=-1)
+            self._tally(m.t_ns, step.accepted, step.nis)
+            self._remember(m.t_ns, m.z_rad, step)
+            result = (step.y, step.nis, step.accepted)
         return result
 
     def _innovation(self, z_eff: float) -> tuple[float, float]:

@@ -1,5 +1,6 @@
-"""The Kalman roll estimator (core, no ROS): filterpy cross-check, invariants, gating, timeouts,
-pairing, and the simulated rig's drop test against ground truth."""
+"""The Kalman roll estimator (core, no ROS): filterpy cross-checks, invariants, gating, the jump
+test, timeouts, pairing, and the simulated rig's drop test against ground truth at 200, 500 and
+1000 Hz, open and closed loop."""
 from __future__ import annotations
 
 import math
@@ -10,13 +11,17 @@ import pytest
 import scipy.linalg
 from filterpy.kalman import KalmanFilter
 
+from his_control.core.closed_loop import ChainParams, drop_result, simulate_drop
+from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.estimator import (NS, DisplacementPairer, PistonTrack, RollEstimate,
                                         RollEstimator, RollEstimatorParams, RollKalmanFilter,
                                         check_live_change, van_loan_q)
 from his_control.core.lti import TransferFunction, observability_form, zoh
 from his_control.core.lvdt import displacements
+from his_control.core.lvdt_driver import LvdtDriverParams
 from his_control.core.model_io import load_model
+from his_control.core.params import from_flat
 from his_control.core.rig import RigSimulator, SimRigParams
 from his_control.resources import config_path
 
@@ -37,12 +42,13 @@ def assert_finite(est: RollEstimate) -> None:
 
 
 def converge_still(f: RollKalmanFilter, rng: np.random.Generator, n: int = 200,
-                   t0_ns: int = NS) -> int:
-    """Feed ``n`` measurements of a rig at rest (noise only) at 200 Hz; the last stamp."""
+                   t0_ns: int = NS, period_ns: int = 5 * MS) -> int:
+    """Feed ``n`` measurements of a rig at rest (noise only), 200 Hz by default; the last
+    stamp."""
     sigma = f.params.measurement_noise_rad
     t = t0_ns
     for _ in range(n):
-        t += 5 * MS
+        t += period_ns
         f.update(t, float(rng.normal(0.0, sigma)))
     return t
 
@@ -67,6 +73,9 @@ def test_invalid_parameters_are_refused_with_a_reason() -> None:
         RollEstimatorParams(measurement_noise_rad=0.0)
     with pytest.raises(ConfigError, match='piston_speed_source'):
         RollEstimatorParams(piston_speed_source='guess')
+    with pytest.raises(ConfigError, match='jump_confirm_s.*shorter'):
+        RollEstimatorParams(jump_window_s=0.02, jump_confirm_s=0.025)
+    RollEstimatorParams(jump_window_s=0.0, jump_confirm_s=0.025)   # jump test off: no matter
     old = RollEstimatorParams()
     with pytest.raises(ConfigError, match='model_file.*restart'):
         check_live_change(old, replace(old, model_file='models/other.yaml'))
@@ -185,7 +194,8 @@ def test_covariance_stays_symmetric_positive_semidefinite(plant: TransferFunctio
         if rng.random() < 0.02:
             z += rng.choice([-1.0, 1.0]) * rng.uniform(0.005, 0.05)
         outputs.append(f.update(t, z))
-    assert f.stats.outliers > 0 and f.stats.resets['stale'] > 0   # the run did exercise them
+    # The run did exercise them, and jumps' replays too.
+    assert f.stats.outliers > 0 and f.stats.resets['stale'] > 0 and f.stats.jumps > 0
     for est in outputs:
         assert est is not None
         assert_finite(est)
@@ -274,24 +284,31 @@ def test_gate_rejects_a_50_sigma_jump_and_keeps_a_normal_one(plant: TransferFunc
     assert f.stats.outliers == 1 and f.stats.jumps == 0
 
 
-def test_a_burst_of_spikes_is_not_taken_for_a_jump(plant: TransferFunction) -> None:
+@pytest.mark.parametrize('rate_hz', [200, 500, 1000])
+@pytest.mark.parametrize('burst', [1, 2, 3])
+def test_spikes_and_short_bursts_are_not_taken_for_a_jump(plant: TransferFunction,
+                                                          rate_hz: int, burst: int) -> None:
+    """A spike like the rig's 2 V LVDT spike (0.02 rad), alone or 2-3 in a row, is refused
+    at any sample rate, and the estimate does not follow it."""
     f = RollKalmanFilter(RollEstimatorParams(), plant)
     rng = np.random.default_rng(12)
-    t = converge_still(f, rng)
-    for _ in range(2):   # two spikes in a row, like a 2 V LVDT spike: 0.02 rad
-        t += 5 * MS
-        f.update(t, 0.02)
-    assert f.stats.jumps == 1                 # the replay was tried ...
-    assert f.stats.outliers == 2              # ... and still refused both
-    t = converge_still(f, rng, n=20, t0_ns=t)
+    period = NS // rate_hz
+    t = converge_still(f, rng, n=rate_hz, period_ns=period)
+    for _ in range(burst):
+        t += period
+        est = f.update(t, 0.02)
+        assert not est.accepted
+    assert f.stats.jumps == 0 and f.stats.outliers == burst
+    t = converge_still(f, rng, n=rate_hz // 10, t0_ns=t, period_ns=period)
     est = f.predict_only(t)
     assert est is not None and abs(est.roll_rad) < 5.0 * f.params.measurement_noise_rad
+    assert f.stats.outliers == burst and f.stats.total_resets == 0
 
 
 def test_a_lasting_step_of_the_measurement_restarts_the_filter(
         plant: TransferFunction) -> None:
     """A roll cannot step (a re-zeroed sensor): no jump of d explains it, so after
-    max_consecutive_outliers the filter restarts from the measurements and follows them."""
+    outlier_timeout_s the filter restarts from the measurements and follows them."""
     f = RollKalmanFilter(RollEstimatorParams(), plant)
     rng = np.random.default_rng(13)
     t = converge_still(f, rng)
@@ -299,15 +316,15 @@ def test_a_lasting_step_of_the_measurement_restarts_the_filter(
     for _ in range(60):   # steps by 0.01 rad (70 sigma) and stays
         t += 5 * MS
         est = f.update(t, 0.01 + rng.normal(0.0, sigma))
-    assert f.stats.jumps >= 1 and f.stats.resets['outliers'] == 1
+    assert f.stats.jumps == 0 and f.stats.resets['outliers'] == 1
     assert est.valid and est.roll_rad == pytest.approx(0.01, abs=5.0 * sigma)
 
 
 def test_lasting_outliers_without_jumps_restart_the_filter(plant: TransferFunction) -> None:
-    params = RollEstimatorParams(jump_outliers=0, max_consecutive_outliers=20)
+    params = RollEstimatorParams(jump_window_s=0.0, outlier_timeout_s=0.1)
     f = RollKalmanFilter(params, plant)
     t = converge_still(f, np.random.default_rng(14))
-    for k in range(20):
+    for k in range(20):   # 5 ms apart: the 20th comes 0.1 s after the last accepted one
         t += 5 * MS
         est = f.update(t, 0.05)
         assert est.accepted == (k == 19)
@@ -458,15 +475,24 @@ def test_piston_track_interpolates_extrapolates_and_clamps() -> None:
 
 def run_rig(plant: TransferFunction, params: RollEstimatorParams, seconds: float,
             drop_at_s: float | None = None, command=None, actuator_states: bool = True,
-            seed: int = 1) -> dict[str, np.ndarray]:
-    """The rig (default parameters, LVDT seed ``seed``) feeding the estimator at 200 Hz."""
+            seed: int = 1, rate_hz: float = 200.0,
+            spikes: tuple[float, int] | None = None) -> dict[str, np.ndarray]:
+    """The rig (default parameters, LVDT seed ``seed``) feeding the estimator at ``rate_hz``.
+
+    ``spikes`` (t_s, n): n samples in a row from t_s read 0.02 rad too much (10 mm on each
+    LVDT, in opposite directions: as much as one 2 V spike). Besides the traces: the
+    counters, and whether every estimate was finite with a symmetric positive semi-definite
+    covariance.
+    """
     sp = SimRigParams()
-    sp = replace(sp, lvdt=replace(sp.lvdt, seed=seed))
+    sp = replace(sp, lvdt=replace(sp.lvdt, seed=seed), publish_rate_hz=rate_hz,
+                 physics_rate_hz=rate_hz * math.ceil(1000.0 / rate_hz))
     rig = RigSimulator(sp, plant)
     rig.t_ns = NS
     est = RollEstimator(params, plant)
     lv = sp.lvdt
     rows = []
+    sound = True
     for k in range(int(seconds * sp.publish_rate_hz)):
         if drop_at_s is not None and k == int(drop_at_s * sp.publish_rate_hz):
             rig.start_drop('step')
@@ -475,12 +501,19 @@ def run_rig(plant: TransferFunction, params: RollEstimatorParams, seconds: float
                 rig.offer_command(command(rig.t_ns / NS), rig.t_ns)
             rig.step(1)
         out = rig.outputs()
+        spike_m = 0.0
+        if spikes is not None and 0 <= k - int(spikes[0] * rate_hz) < spikes[1]:
+            spike_m = 0.02 * lv.lever_arm_m
         if actuator_states:
             est.offer_actuator_state(out.t_ns, out.piston_m, out.piston_speed_m_s)
         est.offer_displacement('left', out.t_ns, (out.lvdt_left_v - lv.offset_v) /
-                               lv.sensitivity_v_per_m)
+                               lv.sensitivity_v_per_m + spike_m)
         (e,) = est.offer_displacement('right', out.t_ns, (out.lvdt_right_v - lv.offset_v) /
-                                      lv.sensitivity_v_per_m)
+                                      lv.sensitivity_v_per_m - spike_m)
+        sigma = e.sigma
+        sound = sound and bool(np.all(np.isfinite(e.x)) and np.array_equal(e.P, e.P.T)
+                               and np.all(sigma > 0.0) and np.linalg.eigvalsh(
+                                   e.P / np.outer(sigma, sigma)).min() >= -1e-9)
         rows.append(((out.t_ns - NS) / NS, out.roll_rad, out.roll_rate_rad_s, e.measured_roll_rad,
                      e.roll_rad, e.roll_rate_rad_s, e.disturbance_nm, e.valid,
                      out.his_moment_nm))
@@ -489,7 +522,9 @@ def run_rig(plant: TransferFunction, params: RollEstimatorParams, seconds: float
     res = {n: a[:, i] for i, n in enumerate(names)}
     res['drop_nm'] = np.array(rig.drop_moment_nm)
     res['jumps'] = np.array(est.filter.stats.jumps)
+    res['outliers'] = np.array(est.filter.stats.outliers)
     res['resets'] = np.array(est.filter.stats.total_resets)
+    res['sound'] = np.array(sound)
     return res
 
 
@@ -513,6 +548,106 @@ def test_drop_test_filtered_roll_beats_the_raw_measurement(plant: TransferFuncti
     assert np.mean(r['d'][(r['t'] > 1.5) & (r['t'] < 1.95)]) > 0.9 * float(r['drop_nm'])
     assert np.all(r['valid'][10:] == 1.0)
     assert int(r['jumps']) == 1 and int(r['resets']) == 0   # the drop, seen as one jump
+
+
+@pytest.mark.parametrize('rate_hz', [200.0, 500.0, 1000.0])
+def test_a_drop_is_tracked_at_any_sample_rate(plant: TransferFunction, rate_hz: float) -> None:
+    """The drop (41 N*m step of d) is found as a jump from its onset at any sample rate: the
+    estimate stays within 0.1 deg of the truth from 50 ms after the drop, always valid."""
+    r = run_rig(plant, RollEstimatorParams(), 2.0, drop_at_s=1.0, rate_hz=rate_hz)
+    err_deg = np.degrees(np.abs(r['filtered'] - r['roll']))
+    assert err_deg[r['t'] >= 1.05].max() < 0.1
+    assert np.all(r['valid'][r['t'] >= 0.5] == 1.0)
+    assert int(r['resets']) == 0 and int(r['outliers']) == 0
+    assert 1 <= int(r['jumps']) <= 2 and bool(r['sound'])
+
+
+@pytest.mark.parametrize('rate_hz', [500.0, 1000.0])
+def test_spikes_during_a_drop_are_refused(plant: TransferFunction, rate_hz: float) -> None:
+    """Three 0.02 rad spikes in a row while the rig swings after the drop: refused, no jump."""
+    r = run_rig(plant, RollEstimatorParams(), 1.6, drop_at_s=1.0, rate_hz=rate_hz,
+                spikes=(1.3, 3))
+    err_deg = np.degrees(np.abs(r['filtered'] - r['roll']))
+    assert err_deg[r['t'] >= 1.05].max() < 0.1
+    assert int(r['outliers']) == 3 and int(r['jumps']) == 1 and int(r['resets']) == 0
+    assert np.all(r['valid'][r['t'] >= 0.5] == 1.0) and bool(r['sound'])
+
+
+def aggressive_drop_peak_deg(plant: TransferFunction, rate_hz: float) -> float:
+    """Roll peak (deg) of the step drop under the aggressive LQR, the chain at ``rate_hz``."""
+    rig = replace(SimRigParams(), publish_rate_hz=rate_hz,
+                  physics_rate_hz=rate_hz * math.ceil(1000.0 / rate_hz))
+    chain = ChainParams(
+        lvdt_left=LvdtDriverParams(side='left', sample_rate_hz=rate_hz),
+        lvdt_right=LvdtDriverParams(side='right', sample_rate_hz=rate_hz),
+        controller=from_flat(LqrControllerParams, {'mode': 'active',
+                                                   'design.preset': 'aggressive'}))
+    trace = simulate_drop(rig, plant, chain, plant, 'step', duration_s=1.0)
+    return drop_result(trace, 'step').metrics.peak
+
+
+@pytest.fixture(scope='module')
+def aggressive_peak_200_hz(plant: TransferFunction) -> float:
+    return aggressive_drop_peak_deg(plant, 200.0)
+
+
+@pytest.mark.parametrize('rate_hz', [500.0, 1000.0])
+def test_closed_loop_drop_peak_does_not_depend_on_the_sample_rate(
+        plant: TransferFunction, aggressive_peak_200_hz: float, rate_hz: float) -> None:
+    """The aggressive loop sees the drop as early at 500 and 1000 Hz as at 200 Hz."""
+    assert aggressive_peak_200_hz < 0.6 * 4.56       # well below the passive peak
+    peak = aggressive_drop_peak_deg(plant, rate_hz)
+    assert peak == pytest.approx(aggressive_peak_200_hz, rel=0.1)
+
+
+def test_jump_evidence_equals_the_likelihood_ratio_of_two_filters(
+        plant: TransferFunction) -> None:
+    """2 ln(Bayes factor) from the step signatures, against the innovations of two plain
+    filterpy filters started at the onset's posterior, one with d widened, one without."""
+    params = RollEstimatorParams(piston_speed_source='none', gate_sigma=1000.0,
+                                 jump_sigma=1000.0, jump_window_s=1.0, jump_confirm_s=0.0)
+    f = RollKalmanFilter(params, plant)
+    rng = np.random.default_rng(31)
+    t, x_true = NS, np.zeros(3)
+    ests, meas = [], []
+    for k in range(80):
+        dt_ns = int(rng.integers(3 * MS, 8 * MS))
+        t += dt_ns
+        x_true = f.discretise(dt_ns)[0] @ x_true
+        if k == 40:
+            x_true[2] = 30.0                                # d steps by 30 N*m
+        z = float(f.H[0] @ x_true + rng.normal(0.0, params.measurement_noise_rad))
+        ests.append(f.update(t, z))
+        meas.append((t, z))
+    assert f.stats.jumps == 0 and f.stats.outliers == 0
+    sigma_j = params.initial_disturbance_sigma_nm
+    lbf2, _, _ = f.jump_bank.evidence(sigma_j)
+    onsets = list(f.jump_bank.t_ns)
+
+    def log_likelihood(start: RollEstimate, widen: bool) -> float:
+        kf = KalmanFilter(dim_x=3, dim_z=1)
+        kf.x = start.x.reshape(3, 1).copy()
+        kf.P = start.P.copy()
+        if widen:
+            kf.P[2, 2] += sigma_j ** 2
+        total, t_prev = 0.0, start.t_ns
+        for t_k, z_k in meas:
+            if t_k <= start.t_ns:
+                continue
+            F, _, Q = f.discretise(t_k - t_prev)
+            kf.predict(F=F, Q=Q)
+            y = z_k - float((f.H @ kf.x)[0, 0])
+            s = float((f.H @ kf.P @ f.H.T)[0, 0]) + f.R[0, 0]
+            total += -0.5 * (y * y / s + math.log(s))
+            kf.update(np.array([[z_k]]), R=f.R, H=f.H)
+            t_prev = t_k
+        return total
+
+    for j in (5, 30, 38, 45, 70):   # onsets long before, just before and after the step
+        row = onsets.index(ests[j].t_ns)
+        expected = 2.0 * (log_likelihood(ests[j], True) - log_likelihood(ests[j], False))
+        assert lbf2[row] == pytest.approx(expected, rel=1e-6, abs=1e-6)
+    assert max(lbf2) > 25.0          # and the step is seen as one
 
 
 def test_the_actuator_moment_is_a_known_input(plant: TransferFunction) -> None:
