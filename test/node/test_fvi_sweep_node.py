@@ -188,10 +188,12 @@ def test_deactivate_stops_at_once_and_topic_parameters_wait_for_cleanup(
     assert spin_until(executor, lambda: len(probe.moment) > 100, 20.0)
     assert abs(probe.moment[-1][1]) > 0.0
     fvi.trigger_deactivate()
+    spin_until(executor, lambda: False, 0.2)     # what was in flight arrives
+    assert probe.moment[-1][1] == 0.0           # one final zero
     n = len(probe.moment)
     spin_until(executor, lambda: False, 0.5)
     assert fvi.session.state == 'aborted' and fvi.session.reason == 'deactivated'
-    assert probe.moment[-1][1] == 0.0 and len(probe.moment) <= n + 1   # one zero, then none
+    assert len(probe.moment) == n               # then nothing
     assert fvi.results is not None and 'deactivated' in fvi.results.files['report'].read_text()
     assert fvi.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
     assert fvi.set_parameters([Parameter('roll_topic', value='roll/other')])[0].successful
