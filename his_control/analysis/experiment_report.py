@@ -11,17 +11,35 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from his_control import __version__
+from his_control.analysis.fvi_report import read_points_csv
+from his_control.analysis.lqr_design import TO_PAPER, PresetResult, design_both, peak, plots
 from his_control.core import paper
 from his_control.core.closed_loop import DropResult, DropTrace, drop_result
+from his_control.core.estimator import RollEstimatorParams
+from his_control.core.lqr import LqrDesignParams
+from his_control.core.lti import TransferFunction, observability_form, simulate
+from his_control.core.model_io import PlantModel, load_model
+from his_control.core.params import from_flat, load_node_yaml
+from his_control.resources import config_path
 
 MODE_TITLES = {'step': 'step of roll moment (sized for the paper\'s 4.56 deg passive peak)',
                'release': 'release from a held roll angle (the crane lets go)'}
+
+
+@dataclass
+class Identification:
+    """The FVI results of a run: result folders and the identified open-loop model."""
+
+    open_loop: Path | None = None
+    model: PlantModel | None = None
+    closed_loop: dict[str, Path] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -116,11 +134,168 @@ def write_traces(out: Path, run: DropRun) -> Path:
     return path
 
 
-def write_report(out: Path, runs: list[DropRun]) -> Path:
-    """Write README.md, the CSV traces and the PNG figures into ``out``; the README path."""
+def _diff(x: float, ref: float) -> str:
+    return f'{100.0 * (x - ref) / abs(ref):+.2f} %' if ref else 'n/a'
+
+
+def _coefficients(tf: TransferFunction) -> dict[str, float]:
+    """b1, b0, a1, a0 of a 1-zero 2-pole model (num padded)."""
+    num = (0.0,) * (2 - len(tf.num)) + tf.num
+    return {'b1': num[-2], 'b0': num[-1], 'a1': tf.den[-2], 'a0': tf.den[-1]}
+
+
+def _mode(tf: TransferFunction) -> tuple[float, float]:
+    """Frequency (Hz) and damping of the lightest-damped pole pair."""
+    p = [z for z in tf.poles() if z.imag > 0]
+    if not p:
+        return math.nan, math.nan
+    z = min(p, key=lambda q: -q.real / abs(q))
+    return abs(z) / (2 * math.pi), -z.real / abs(z)
+
+
+def identification_section(out: Path, ident: Identification) -> tuple[list[str], dict]:
+    """Tables and figures of the identification and design stages; lines and numbers."""
+    if ident.model is None or ident.open_loop is None:
+        return [], {}
+    model = ident.model
+    tf = model.si().scaled(TO_PAPER)
+    numbers: dict[str, object] = {}
+    lines = ['## Open loop identified by FVI (roll moment -> roll angle, deg per kN*m)', '',
+             '| coefficient | this run | paper T0 (eq. 6) | difference |', '|---|---|---|---|']
+    ours, ref = _coefficients(tf), _coefficients(paper.T0)
+    for k in ('b1', 'b0', 'a1', 'a0'):
+        lines.append(f'| {k} | {ours[k]:.5g} | {ref[k]:.5g} | {_diff(ours[k], ref[k])} |')
+    f0, z0 = _mode(tf)
+    fr, zr = _mode(paper.T0)
+    p0, fp0 = peak(tf)
+    pr0, fpr0 = peak(paper.T0)
+    lines += [f'| resonance (Hz) | {f0:.4f} | {fr:.4f} | {_diff(f0, fr)} |',
+              f'| damping | {z0:.4f} | {zr:.4f} | {_diff(z0, zr)} |',
+              f'| peak (dB) | {20 * math.log10(p0):.2f} at {fp0:.2f} Hz | '
+              f'{20 * math.log10(pr0):.2f} at {fpr0:.2f} Hz | '
+              f'{20 * math.log10(p0) - 20 * math.log10(pr0):+.2f} dB |', '',
+              f'Fit error {100 * float(model.extra.get("fit_rms_rel_error", math.nan)):.2f} % '
+              'rms (relative, complex). The paper\'s "about 2.3 Hz" is its closed-loop '
+              'figure; T0\'s own poles are at 2.11 Hz.', '']
+    numbers['identified'] = {'num': list(tf.num), 'den': list(tf.den), 'resonance_hz': f0,
+                             'damping': z0}
+    shutil.copy(ident.open_loop / 'bode.png', out / 'fvi_open_loop.png')
+    lines += ['![open-loop Bode: FVI points, fit, paper T0](fvi_open_loop.png)', '']
+    ctrl = load_node_yaml(config_path('lqr_controller.yaml'), 'lqr_controller')
+    design = from_flat(LqrDesignParams, {k[len('design.'):]: v for k, v in ctrl.items()
+                                         if k.startswith('design.')})
+    est = from_flat(RollEstimatorParams,
+                    load_node_yaml(config_path('roll_estimator.yaml'), 'roll_estimator'))
+    results = design_both(model, design, est, 200.0)
+    lines += ['## LQR designed from the identified model', '',
+              '| preset | gains K (paper units) | paper eq. 8 / 10 | LQG closed-loop poles '
+              '(rad/s) |', '|---|---|---|---|']
+    for r in results:
+        poles = ', '.join(f'{z.real:.2f}{z.imag:+.2f}j' for z in np.sort_complex(r.loop.poles)
+                          if z.imag >= 0)
+        lines.append(f'| {r.preset} | {np.round(r.design.K, 2).tolist()} | '
+                     f'{list(paper.GAINS[r.preset])} | {poles} (and conjugates) |')
+        numbers[f'gains_{r.preset}'] = r.design.K.tolist()
+    lines += ['', 'The last gain is sqrt(Q44) in both, as in the paper. The others differ: '
+              'the paper\'s come from a design model it does not publish; the signs follow '
+              'the rig\'s convention w = d - g x_a.', '']
+    figs = plots(model, results, out)
+    lines += [f'![{p.stem}]({p.name})' for p in figs] + ['']
+    if ident.closed_loop:
+        lines += closed_loop_section(out, tf, results, ident, numbers)
+    return lines, numbers
+
+
+def closed_loop_section(out: Path, tf: TransferFunction, results: list[PresetResult],
+                        ident: Identification, numbers: dict) -> list[str]:
+    """Measured closed loops beside the prediction and the paper's T_m, T_a."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    p0, _ = peak(tf)
+    db0 = 20 * math.log10(p0)
+    lines = ['## Closed loop identified by FVI (disturbance -> roll, deg per kN*m)', '',
+             '| preset | measured peak (dB) at Hz | predicted LQG peak | paper | reduction vs '
+             'open loop (% of dB / % of magnitude) | paper (% of dB) |',
+             '|---|---|---|---|---|---|']
+    fig, ax = plt.subplots(figsize=(8, 5))
+    f = np.logspace(-1, 1, 600)
+    ax.semilogx(f, 20 * np.log10(np.abs(tf.freqresp(2 * np.pi * f))), 'k', label='open loop, '
+                'identified')
+    for r in results:
+        folder = ident.closed_loop.get(r.preset)
+        if folder is None:
+            continue
+        c = 'tab:blue' if r.preset == 'moderate' else 'tab:red'
+        pts = read_points_csv(folder / 'points.csv')
+        fk = np.array([q.f_hz for q in pts])
+        mag = np.array([abs(q.g) for q in pts]) * TO_PAPER
+        measured = load_model(folder / 'model.yaml').si().scaled(TO_PAPER)
+        pm, fm = peak(measured)
+        pp, fpp = peak(r.closed_loop)
+        ref = paper.T_MODERATE if r.preset == 'moderate' else paper.T_AGGRESSIVE
+        pr, fr = peak(ref)
+        dbm = 20 * math.log10(pm)
+        lines.append(f'| {r.preset} | {dbm:.2f} at {fm:.2f} | {20 * math.log10(pp):.2f} at '
+                     f'{fpp:.2f} | {20 * math.log10(pr):.2f} at {fr:.2f} | '
+                     f'{100 * (db0 - dbm) / db0:.1f} / {100 * (1 - pm / p0):.1f} | '
+                     f'{paper.PEAK_REDUCTION_DB_PERCENT[r.preset]} |')
+        numbers[f'closed_loop_{r.preset}'] = {'peak_db': dbm, 'peak_hz': fm,
+                                              'predicted_peak_db': 20 * math.log10(pp)}
+        ax.semilogx(fk, 20 * np.log10(mag), 'o', color=c, ms=4,
+                    label=f'{r.preset}: FVI points')
+        ax.semilogx(f, 20 * np.log10(np.abs(r.closed_loop.freqresp(2 * np.pi * f))), '-',
+                    color=c, label=f'{r.preset}: predicted LQG')
+        ax.semilogx(f, 20 * np.log10(np.abs(ref.freqresp(2 * np.pi * f))), ':', color=c,
+                    label=f'paper {"T_m" if r.preset == "moderate" else "T_a"}')
+    ax.set_xlabel('frequency (Hz)')
+    ax.set_ylabel('magnitude (dB, deg per kN*m)')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title('Closed loop: FVI points, prediction, paper (cf. figures 7-9)', fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / 'closed_loop_bode.png', dpi=110)
+    plt.close(fig)
+    lines += ['', 'Measured peak: of the model fitted to the closed-loop points (1 zero, 4 '
+              'poles, as the paper\'s eq. 11-12).', '',
+              '![closed-loop Bode](closed_loop_bode.png)', '']
+    lines += step_figure(out, tf, results)
+    return lines
+
+
+def step_figure(out: Path, tf: TransferFunction, results: list[PresetResult]) -> list[str]:
+    """Unit-step responses of the identified open loop and the predicted closed loops."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    dt = 1e-3
+    t = np.arange(8001) * dt
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for label, sys_tf, c in [('open loop, identified', tf, 'k')] + [
+            (f'{r.preset} LQG, predicted', r.closed_loop,
+             'tab:blue' if r.preset == 'moderate' else 'tab:red') for r in results]:
+        y, _ = simulate(observability_form(sys_tf), np.ones_like(t), dt)
+        ax.plot(t, y[:, 0], color=c, label=label)
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('roll (deg) per kN*m step')
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / 'step_responses.png', dpi=110)
+    plt.close(fig)
+    return ['![step responses](step_responses.png)', '']
+
+
+def write_report(out: Path, runs: list[DropRun],
+                 ident: Identification | None = None) -> Path:
+    """Write README.md, results.json, the CSV traces and the PNG figures; the README path."""
     out.mkdir(parents=True, exist_ok=True)
     by_mode = results_by_mode(runs)
     lines = [f'# his_control: the experiment on the simulated rig (version {__version__})', '']
+    ident_numbers: dict = {}
+    if ident is not None and ident.model is not None:
+        section, ident_numbers = identification_section(out, ident)
+        lines += section
     for mode, results in by_mode.items():
         lines += table(mode, results)
         group = [r for r in runs if r.mode == mode]
@@ -135,9 +310,10 @@ def write_report(out: Path, runs: list[DropRun]) -> Path:
         '(2 % of its event size) around the final value.', '']
     path = out / 'README.md'
     path.write_text('\n'.join(lines) + '\n')
-    (out / 'results.json').write_text(json.dumps(
-        {mode: [result_dict(r) for r in results] for mode, results in by_mode.items()},
-        indent=2))
+    doc: dict[str, object] = {mode: [result_dict(r) for r in results]
+                              for mode, results in by_mode.items()}
+    doc.update(ident_numbers)
+    (out / 'results.json').write_text(json.dumps(doc, indent=2))
     return path
 
 

@@ -2,12 +2,17 @@
 
 Stage by stage (each says what it waits for):
  1. start the graph as separate processes, as a launch file would: ``sim_rig`` (sim time on
-    ``/clock``, faster than real time by default), ``lvdt_left``, ``lvdt_right``,
+    ``/clock`` in lock step with the controller), ``lvdt_left``, ``lvdt_right``,
     ``roll_estimator``, ``lqr_controller`` (managed node, autostarted, passive);
- 2. drop tests, step and release, each passive, moderate and aggressive: the job switches the
+ 2. identify the open loop with FVI (``fvi_sweep``, multisine 0.1-10 Hz, controller passive)
+    and write the identified model;
+ 3. design the moderate and aggressive LQR from that model: the estimator restarts on it and
+    the controller redesigns its gains;
+ 4. drop tests, step and release, each passive, moderate and aggressive: the job switches the
     controller's mode and preset through its parameters, resets the rig, starts the drop
     through the rig's service and records the topics;
- 3. the report: a table of this run's numbers beside the paper's, and the figures.
+ 5. identify the closed loop (disturbance -> roll) for both presets with the same sweep;
+ 6. the report: every number of this run beside the paper's, and the figures.
 
 Ctrl-C stops every child process; a failed stage exits non-zero with the reason.
 """
@@ -29,10 +34,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import FluidPressure, JointState
 from std_srvs.srv import Trigger
 
-from his_control.analysis.experiment_report import DropRun, write_report
+from his_control.analysis.experiment_report import DropRun, Identification, write_report
+from his_control.core.model_io import load_model
 from his_control.core.closed_loop import DropTrace
 from his_control.resources import config_path
 from his_control.domains import claim_domain
@@ -84,6 +91,8 @@ class Operator:
         sub(JointState, 'actuator/speed_cmd', self._on_command, qos)
         for name in ('p1', 'p2'):
             sub(FluidPressure, f'his/pressure/{name}', self._pressure(name), qos)
+        self.fvi: dict[str, str] = {}
+        sub(DiagnosticStatus, 'fvi/progress', self._on_fvi, qos)
         self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
         self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
         self.params = {name: AsyncParameterClient(self.node, name)
@@ -93,6 +102,10 @@ class Operator:
         p, v = msg.position, msg.velocity
         # roll, piston, motor speed, drop flag
         self.rec.truth.append((stamp_to_ns(msg.header.stamp), p[0], p[1], v[2], p[6]))
+
+    def _on_fvi(self, msg: DiagnosticStatus) -> None:
+        self.fvi = {kv.key: kv.value for kv in msg.values}
+        self.fvi['message'] = msg.message
 
     def _on_estimate(self, msg: JointState) -> None:
         self.rec.estimate.append((stamp_to_ns(msg.header.stamp), msg.position[0],
@@ -167,10 +180,48 @@ def start_graph(graph: Graph, rtf: float) -> None:
         graph.start('lvdt_driver', name=f'lvdt_{side}',
                     params_files=[config_path('lvdt_driver.yaml')],
                     params={**common, 'side': side})
-    graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
-                params=common)
+    start_estimator(graph, rtf, None)
     graph.start('lqr_controller', params_files=[config_path('lqr_controller.yaml')],
                 params={**common, 'autostart': True, 'mode': 'passive'})
+
+
+def start_estimator(graph: Graph, rtf: float, model_file: str | None) -> None:
+    """Start roll_estimator (on ``model_file`` if given, else its configured model)."""
+    params: dict[str, object] = {'use_sim_time': rtf != 1.0}
+    if model_file is not None:
+        params['model_file'] = model_file
+    graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
+                params=params)
+
+
+def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: float,
+            num_order: int, den_order: int) -> Path:
+    """One multisine sweep with ``fvi_sweep`` (its own process); its result folder."""
+    op.fvi.clear()
+    proc = op.graph.start('fvi_sweep', params_files=[config_path('fvi_sweep.yaml')], params={
+        'use_sim_time': rtf != 1.0, 'autostart': True, 'excitation': 'multisine',
+        'count': args.fvi_lines, 'f_min_hz': args.fvi_fmin, 'f_max_hz': 10.0,
+        'measure_periods': args.fvi_periods, 'settle_min_s': args.fvi_settle,
+        'input_source': 'joint_state', 'model_units': 'paper', 'output_dir': str(out),
+        'reference_model': 'models/paper_t0.yaml', 'fit.num_order': num_order,
+        'fit.den_order': den_order})
+    last = [0.0]
+
+    def finished() -> bool:
+        state = op.fvi.get('state', '')
+        if time.monotonic() - last[0] > 10.0 and state == 'running':
+            last[0] = time.monotonic()
+            _progress(f'  {label}: sweep running, {op.fvi.get("time_left_s", "?")} s of rig '
+                      f'time left, peak roll {op.fvi.get("peak_roll_deg", "?")} deg')
+        return state in ('done', 'aborted') and bool(op.fvi.get('output'))
+    op.wait(f'the {label} sweep to finish', finished, 1800.0)
+    op.graph.stop_node(proc)
+    if op.fvi['state'] != 'done':
+        raise StageError(f'{label} sweep aborted: {op.fvi.get("reason") or op.fvi["message"]}')
+    folder = Path(op.fvi['output'])
+    if not (folder / 'model.yaml').is_file():
+        raise StageError(f'{label} sweep wrote no model in {folder}: see {folder}/report.md')
+    return folder
 
 
 def run_drop(op: Operator, label: str, mode: str, ctrl_mode: str, preset: str,
@@ -228,6 +279,16 @@ def main(argv: list[str] | None = None) -> int:
                         help='rig seconds recorded after each drop (default 8)')
     parser.add_argument('--modes', default='step,release',
                         help='drop modes to run, comma separated (default step,release)')
+    parser.add_argument('--fvi-lines', type=int, default=20,
+                        help='multisine lines, log-spaced (default 20)')
+    parser.add_argument('--fvi-fmin', type=float, default=0.1,
+                        help='lowest identified frequency, Hz (default 0.1)')
+    parser.add_argument('--fvi-periods', type=int, default=2,
+                        help='multisine periods measured (default 2)')
+    parser.add_argument('--fvi-settle', type=float, default=6.0,
+                        help='rig seconds the sweep waits before measuring (default 6)')
+    parser.add_argument('--no-fvi', action='store_true',
+                        help='skip the identification stages (design from the paper\'s T0)')
     parser.add_argument('--out', type=Path, default=Path('report'),
                         help='report folder (default ./report)')
     parser.add_argument('--domain', type=int, default=None,
@@ -237,6 +298,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--duration must be a positive number of seconds')
     if not (0.1 <= args.speed <= 20):
         parser.error('--speed must be between 0.1 and 20')
+    if not (2 <= args.fvi_lines <= 200 and 0.01 <= args.fvi_fmin <= 5.0 and
+            1 <= args.fvi_periods <= 50 and 0.0 <= args.fvi_settle <= 600.0):
+        parser.error('--fvi-lines 2..200, --fvi-fmin 0.01..5 Hz, --fvi-periods 1..50, '
+                     '--fvi-settle 0..600 s')
     modes = [m.strip() for m in args.modes.split(',') if m.strip()]
     if not modes or any(m not in ('step', 'release') for m in modes):
         parser.error('--modes takes step and/or release')
@@ -251,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     try:
         with Graph(domain, args.out / 'logs') as graph:
-            _progress(f'stage 1/3: starting the graph (domain {domain}, '
+            _progress(f'stage 1/6: starting the graph (domain {domain}, '
                       f'{"real time" if rtf == 1.0 else f"sim time x{rtf:g}"})')
             start_graph(graph, rtf)
             op = Operator(ctx, graph)
@@ -260,18 +325,45 @@ def main(argv: list[str] | None = None) -> int:
                     and all(c.services_are_ready() for c in op.params.values()), 60.0)
             op.wait('a valid roll estimate', lambda: bool(op.rec.estimate)
                     and op.rec.estimate[-1][2] > 0.5, 60.0)
+            ident = Identification()
+            if not args.no_fvi:
+                _progress('stage 2/6: identifying the open loop (multisine, controller '
+                          'passive)')
+                op.set_params('lqr_controller', {'mode': 'passive'})
+                ident.open_loop = run_fvi(op, 'open-loop', args.out / 'fvi', args, rtf, 1, 2)
+                model_file = str((ident.open_loop / 'model.yaml').resolve())
+                ident.model = load_model(model_file)
+                _progress(f'  identified {ident.model.tf} ({ident.model.output_unit} per '
+                          f'{ident.model.input_unit})')
+                _progress('stage 3/6: designing from the identified model (estimator '
+                          'restarts on it, controller redesigns)')
+                est = next(p for p in graph.nodes if p.name == 'roll_estimator')
+                graph.stop_node(est)
+                op.rec.estimate.clear()
+                start_estimator(graph, rtf, model_file)
+                op.set_params('lqr_controller', {'model_file': model_file})
+                op.wait('a valid roll estimate on the identified model',
+                        lambda: bool(op.rec.estimate) and op.rec.estimate[-1][2] > 0.5, 60.0)
             runs: list[DropRun] = []
             total = len(modes) * len(RUNS)
-            per_run = (args.duration + 1.5) / rtf
             for mode in modes:
                 for label, ctrl_mode, preset in RUNS:
                     n = len(runs) + 1
-                    _progress(f'stage 2/3: drop test {n}/{total}: {mode}, {label} '
-                              f'(about {per_run * (total - n + 1):.0f} s left)')
+                    _progress(f'stage 4/6: drop test {n}/{total}: {mode}, {label}')
                     trace = run_drop(op, label, mode, ctrl_mode, preset, args.duration, rtf)
                     runs.append(DropRun(mode, trace))
-            _progress('stage 3/3: report')
-            path = write_report(args.out, runs)
+            if not args.no_fvi:
+                for preset in ('moderate', 'aggressive'):
+                    _progress(f'stage 5/6: identifying the closed loop, {preset} LQG')
+                    op.set_params('lqr_controller', {'mode': 'passive',
+                                                     'design.preset': preset})
+                    op.trigger(op.reset)
+                    op.set_params('lqr_controller', {'mode': 'active'})
+                    ident.closed_loop[preset] = run_fvi(op, f'{preset} closed-loop',
+                                                        args.out / 'fvi', args, rtf, 1, 4)
+                op.set_params('lqr_controller', {'mode': 'passive'})
+            _progress('stage 6/6: report')
+            path = write_report(args.out, runs, ident)
             print(path.read_text(), flush=True)
             _progress(f'report written to {path} in {time.monotonic() - started:.0f} s')
         return 0

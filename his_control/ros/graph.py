@@ -104,9 +104,17 @@ class Graph:
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGINT every node, then SIGTERM, then SIGKILL; close the logs."""
+        self._stop(self.nodes, timeout_s)
+
+    def stop_node(self, proc: NodeProcess, timeout_s: float = 5.0) -> None:
+        """Stop one node the same way and forget it (its log stays)."""
+        self._stop([proc], timeout_s)
+        self.nodes.remove(proc)
+
+    def _stop(self, nodes: list[NodeProcess], timeout_s: float) -> None:
         for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 2.0),
                             (signal.SIGKILL, 2.0)):
-            live = [p for p in self.nodes if p.alive()]
+            live = [p for p in nodes if p.alive()]
             if not live:
                 break
             for proc in live:
@@ -120,7 +128,7 @@ class Graph:
                     proc.popen.wait(max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
-        for proc in self.nodes:
+        for proc in nodes:
             proc.log_file.close()
 
     def __enter__(self) -> Graph:

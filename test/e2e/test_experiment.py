@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,10 +11,25 @@ from pathlib import Path
 def test_main_job_short_run(tmp_path: Path) -> None:
     exe = Path(sys.executable).parent / 'his_experiment'
     out = tmp_path / 'report'
-    result = subprocess.run([str(exe), '--duration', '8', '--speed', '4', '--out', str(out)],
-                            capture_output=True, text=True, timeout=400)
+    # The short version: fewer multisine lines from 0.5 Hz, shorter settling.
+    result = subprocess.run([str(exe), '--duration', '8', '--speed', '4', '--fvi-fmin', '0.5',
+                             '--fvi-lines', '10', '--fvi-settle', '3', '--out', str(out)],
+                            capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     results = json.loads((out / 'results.json').read_text())
+    # The identified open loop against T0 = (-97.64 s + 10630)/(s^2 + 1.547 s + 176.7): a0
+    # and b0 (the resonance and the static gain) tight, b1 and a1 looser in the short sweep.
+    num, den = results['identified']['num'], results['identified']['den']
+    assert abs(den[2] / 176.7 - 1) < 0.01 and abs(num[-1] / 10630.0 - 1) < 0.02
+    assert abs(den[1] / 1.547 - 1) < 0.1 and abs(num[0] / -97.64 - 1) < 0.15
+    assert abs(results['identified']['resonance_hz'] / 2.1156 - 1) < 0.01
+    assert abs(abs(results['gains_moderate'][-1]) - 316.23) < 0.01
+    # the closed loops peak lower than the open loop, aggressive lowest; measured ~ predicted
+    open_db = 20 * math.log10(10 ** (54.35 / 20))
+    cl_m, cl_a = results['closed_loop_moderate'], results['closed_loop_aggressive']
+    assert cl_a['peak_db'] < cl_m['peak_db'] < open_db
+    for cl in (cl_m, cl_a):
+        assert abs(cl['peak_db'] - cl['predicted_peak_db']) < 1.5
     for mode in ('step', 'release'):
         runs = {r['label']: r for r in results[mode]}
         passive, moderate, aggressive = runs['passive'], runs['moderate'], runs['aggressive']
@@ -28,16 +44,20 @@ def test_main_job_short_run(tmp_path: Path) -> None:
         if mode == 'step':
             assert aggressive['peak_roll_deg'] < moderate['peak_roll_deg'] < \
                 passive['peak_roll_deg']
-    for name in ('README.md', 'drop_step.png', 'drop_release.png', 'drop_step_passive.csv'):
+    for name in ('README.md', 'drop_step.png', 'drop_release.png', 'drop_step_passive.csv',
+                 'fvi_open_loop.png', 'closed_loop_bode.png', 'lqr_bode.png', 'lqr_poles.png',
+                 'step_responses.png'):
         assert (out / name).is_file(), name
-    for node in ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller'):
+    for node in ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller',
+                 'fvi_sweep'):
         assert (out / 'logs' / f'{node}.log').is_file(), node
 
 
 def test_main_job_refuses_bad_arguments(tmp_path: Path) -> None:
     exe = Path(sys.executable).parent / 'his_experiment'
     for args, message in ((['--duration', '-3'], '--duration must be'),
-                          (['--modes', 'bounce'], '--modes takes')):
+                          (['--modes', 'bounce'], '--modes takes'),
+                          (['--fvi-lines', '1'], '--fvi-lines 2..200')):
         result = subprocess.run([str(exe), *args, '--out', str(tmp_path)],
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and message in result.stderr
