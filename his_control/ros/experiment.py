@@ -175,7 +175,7 @@ def start_graph(graph: Graph, rtf: float) -> None:
     # each sample, so the graph's latency does not grow with the speed-up.
     graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
                 params={'publish_clock': sim_time, 'real_time_factor': rtf,
-                        'lockstep': sim_time})
+                        'lockstep': sim_time, 'lockstep_timeout_s': 2.0})
     for side in ('left', 'right'):
         graph.start('lvdt_driver', name=f'lvdt_{side}',
                     params_files=[config_path('lvdt_driver.yaml')],
