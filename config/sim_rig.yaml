@@ -3,6 +3,7 @@
 sim_rig:
   ros__parameters:
     model_file: models/paper_t0.yaml   # plant, looked up in this config folder
+    plant: transfer_function           # or half_car: the 8-state half-car below (eq. 1-5)
     physics_rate_hz: 1000.0
     publish_rate_hz: 200.0             # LVDT sampling and every other output
     real_time_factor: 1.0              # >1 needs publish_clock: true
@@ -43,3 +44,14 @@ sim_rig:
       moment_nm: 0.0                   # 0: sized from target_peak_deg
       release_angle_deg: 4.56
       hold_s: 1.0                      # release: held at the angle this long, then let go
+    half_car:                          # (interp.) plant: half_car; roll mode 2.115 Hz, 952 N*m/rad
+      half_track_m: 0.5
+      sprung_mass_kg: 40.0
+      roll_inertia_kg_m2: 5.39
+      unsprung_mass_kg: 6.0
+      tyre_stiffness_n_per_m: 50000.0
+      tyre_damping_n_s_per_m: 50.0
+      spring_stiffness_n_per_m: 1400.0
+      damper_n_s_per_m: 8.0
+      his_roll_stiffness_nm_per_rad: 290.0
+      his_roll_damping_nm_s_per_rad: 5.0

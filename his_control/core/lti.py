@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 from numpy.typing import NDArray
 
 from his_control.core.errors import ModelError
@@ -170,14 +171,60 @@ def step_peak(tf: TransferFunction, duration_s: float | None = None) -> tuple[fl
     The horizon defaults to 12 time constants of the slowest pole; the grid resolves the
     fastest oscillation with at least 400 points a period.
     """
-    poles = tf.poles()
     if not tf.is_stable():
         raise ModelError('step peak needs a stable model')
+    return step_peak_ss(observability_form(tf), duration_s)
+
+
+def step_peak_ss(ss: StateSpace, duration_s: float | None = None) -> tuple[float, float]:
+    """:func:`step_peak` of a SISO state space (first input, first output).
+
+    The horizon and grid come from the modes the step excites and the output sees: modes of
+    ``A = V diag(lambda) V^-1`` whose residue ``(C V)_i (V^-1 B)_i`` is below 1e-9 of the
+    largest are left out (the half-car's heave is not excited by a roll moment).
+    """
+    poles, V = np.linalg.eig(ss.A)
+    if not np.all(poles.real < 0.0):
+        raise ModelError('step peak needs a stable model')
+    residues = np.abs((ss.C[:1] @ V)[0] * np.linalg.solve(V, ss.B[:, :1])[:, 0])
+    if np.all(np.isfinite(residues)) and residues.max() > 0.0:
+        poles = poles[residues > 1e-9 * residues.max()]
     slowest = float(np.min(np.abs(poles.real)))
     fastest = float(np.max(np.abs(poles)))
     horizon = duration_s if duration_s is not None else min(12.0 / slowest, 600.0)
     dt = min(2.0 * np.pi / fastest / 400.0, horizon / 2000.0)
     steps = int(np.ceil(horizon / dt)) + 1
-    y, _ = simulate(observability_form(tf), np.ones(steps), dt)
+    y, _ = simulate(ss, np.ones(steps), dt)
     k = int(np.argmax(np.abs(y[:, 0])))
     return float(abs(y[k, 0])), k * dt
+
+
+def ss_freqresp(ss: StateSpace, omega_rad_s: FloatArray) -> NDArray[np.complex128]:
+    """``C (j w I - A)^-1 B + D`` of a SISO state space at ``omega_rad_s`` (rad/s), shape (N,)."""
+    eye = np.eye(ss.n_states)
+    return np.array([(ss.C @ np.linalg.solve(1j * w * eye - ss.A, ss.B) + ss.D)[0, 0]
+                     for w in np.asarray(omega_rad_s, dtype=float)], dtype=np.complex128)
+
+
+def ss_to_tf(ss: StateSpace) -> TransferFunction:
+    """The transfer function of a SISO state space (first input, first output).
+
+    Numerator from ``scipy.signal.ss2tf``; its leading coefficients below the relative degree
+    (found from the Markov parameters ``C A^k B``, zero to rounding) are set to exactly zero.
+    """
+    A, B, C, D = ss.A, ss.B[:, :1], ss.C[:1], ss.D[:1, :1]
+    num, den = scipy.signal.ss2tf(A, B, C, D)
+    num = np.array(num[0], dtype=float)
+    n = ss.n_states
+    if D[0, 0] == 0.0:
+        scale = np.linalg.norm(C) * np.linalg.norm(B)
+        a_norm = max(float(np.linalg.norm(A, 2)), 1.0)
+        Ak_B = B.copy()
+        num[0] = 0.0
+        for k in range(n - 1):
+            markov = float((C @ Ak_B)[0, 0])
+            if abs(markov) > 1e-9 * scale * a_norm ** k:
+                break
+            num[k + 1] = 0.0
+            Ak_B = A @ Ak_B
+    return TransferFunction.from_coefficients(num, den)

@@ -12,6 +12,12 @@ HIS actuator: a positive piston travel opposes a positive roll. The travel limit
 stops: the piston is clamped and the motor stalls against them.
 Circuit pressures: ``p1,2 = p0 +/- dp/2`` with ``dp = k_roll phi + g x_a / c_m``: the passive
 HIS resists roll with a pressure difference, and the actuator adds its own.
+
+The plant (``plant``): ``transfer_function``, the model file realised in observability form
+(x_p[0] is the roll angle), or ``half_car``, the 8-state roll-plane half-car of the paper's
+eq. 1-5 (:mod:`his_control.core.half_car`, x_p = [x1..x4, x1'..x4'], input the net body
+moment w, output (x3 - x4)/(2a)). Either is augmented with the actuator by
+:func:`augment_plant`.
 """
 from __future__ import annotations
 
@@ -21,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from his_control.core.errors import ConfigError, SampleError
+from his_control.core.half_car import HalfCarParams, release_state, roll_moment_plant
 from his_control.core.lti import (FloatArray, StateSpace, TransferFunction, observability_form,
-                                  step_peak, zoh)
+                                  ss_to_tf, step_peak, step_peak_ss, zoh)
 from his_control.core.lvdt import (LvdtFaultParams, LvdtSensorSim, LvdtSimParams,
                                    displacements)
 from his_control.core.params import Params, nested, param
@@ -61,6 +68,8 @@ class CircuitParams(Params):
 
 
 DROP_MODES = ('step', 'release')
+#: The rig's plant: the model file's transfer function, or the physical half-car.
+PLANTS = ('transfer_function', 'half_car')
 
 
 @dataclass(frozen=True)
@@ -85,6 +94,9 @@ class SimRigParams(Params):
 
     model_file: str = param('models/paper_t0.yaml', 'plant model file (relative paths are '
                             'looked up in the package config folder)')
+    plant: str = param('transfer_function', 'transfer_function: the model file; half_car: '
+                       'the 8-state roll-plane half-car (half_car.*), model file unused',
+                       choices=PLANTS)
     physics_rate_hz: float = param(1000.0, 'physics step rate', lo=10.0, hi=100000.0)
     publish_rate_hz: float = param(200.0, 'rate of LVDT samples and every other output',
                                    lo=1.0, hi=10000.0)
@@ -105,6 +117,7 @@ class SimRigParams(Params):
     fault_left: LvdtFaultParams = nested(LvdtFaultParams)
     fault_right: LvdtFaultParams = nested(LvdtFaultParams)
     drop: DropParams = nested(DropParams)
+    half_car: HalfCarParams = nested(HalfCarParams)
 
     def check(self) -> None:
         ratio = self.physics_rate_hz / self.publish_rate_hz
@@ -188,8 +201,17 @@ class RigOutputs:
 
 
 def rig_state_space(plant_si: TransferFunction, act: ActuatorParams) -> StateSpace:
-    """The linear rig: states [x_p (n), motor speed, piston], inputs [d, u], output roll."""
-    p = observability_form(plant_si)
+    """The linear rig of a transfer function plant (observability form), see augment_plant."""
+    return augment_plant(observability_form(plant_si), act)
+
+
+def augment_plant(p: StateSpace, act: ActuatorParams) -> StateSpace:
+    """The linear rig: states [x_p (n), motor speed, piston], inputs [d, u], output roll.
+
+    ``p``: any SISO plant (A_p (n, n), B_p (n, 1), C_p (1, n), D_p (1, 1)) from the net moment
+    ``w = d - g x_a`` (N·m) to roll (rad); the actuator adds ``w_m' = (u - w_m)/tau`` and
+    ``x_a' = lead/(2 pi) w_m``. Returned shapes (n+2, n+2), (n+2, 2), (1, n+2), (1, 2).
+    """
     n = p.n_states
     g = act.moment_gain_nm_per_m
     A = np.zeros((n + 2, n + 2))
@@ -216,19 +238,40 @@ def drop_moment_for_peak(plant_si: TransferFunction, target_peak_rad: float) -> 
 class RigSimulator:
     """The whole rig, stepped at ``physics_rate_hz``; time is kept in integer nanoseconds."""
 
-    def __init__(self, params: SimRigParams, plant_si: TransferFunction,
+    def __init__(self, params: SimRigParams, plant_si: TransferFunction | None,
                  start_ns: int = NS) -> None:
-        """Build the rig at rest at time ``start_ns`` (> 0: a zero stamp means unstamped)."""
-        if not plant_si.is_stable():
-            raise ConfigError('the plant model is unstable: poles '
-                              f'{np.round(plant_si.poles(), 4).tolist()}')
+        """Build the rig at rest at time ``start_ns`` (> 0: a zero stamp means unstamped).
+
+        ``plant_si`` is the model file's plant (rad per N·m); with ``plant: half_car`` it is
+        not used (may be None) and ``self.plant_si`` becomes the half-car's exact transfer
+        function (8th order).
+        """
+        if params.plant == 'half_car':
+            plant_ss = roll_moment_plant(params.half_car)
+            poles = np.linalg.eigvals(plant_ss.A)
+            if not np.all(poles.real < 0.0):
+                raise ConfigError('the half-car is unstable: poles '
+                                  f'{np.round(poles, 4).tolist()}')
+            plant_si = ss_to_tf(plant_ss)
+            # Release: the body held at the angle, the wheels in equilibrium under it.
+            self._hold_unit = release_state(params.half_car, 1.0)
+        else:
+            if plant_si is None:
+                raise ConfigError('plant transfer_function: the model file\'s plant is needed')
+            if not plant_si.is_stable():
+                raise ConfigError('the plant model is unstable: poles '
+                                  f'{np.round(plant_si.poles(), 4).tolist()}')
+            plant_ss = observability_form(plant_si)
+            # Release: x_p = [phi0, 0, ...] is the zero-rate state at the angle (lti.py).
+            self._hold_unit = np.zeros(plant_ss.n_states)
+            self._hold_unit[0] = 1.0
         self.params = params
         self.plant_si = plant_si
+        self.plant_ss = plant_ss
         self.dt_ns = int(round(NS / params.physics_rate_hz))
-        self.ss = rig_state_space(plant_si, params.actuator)
+        self.ss = augment_plant(plant_ss, params.actuator)
         self._n = self.ss.n_states - 2
         self._phi, self._gam = zoh(self.ss.A, self.ss.B, self.dt_ns / NS)
-        plant_ss = observability_form(plant_si)
         # Roll rate = C_p (A_p x_p + B_p w): exact for strictly proper plants.
         self._rate_row = (plant_ss.C @ plant_ss.A)[0]
         self._rate_d = float((plant_ss.C @ plant_ss.B)[0, 0])
@@ -242,7 +285,8 @@ class RigSimulator:
         """The step moment (N·m) for ``drop``: as given, or sized from target_peak_deg."""
         if drop.moment_nm != 0.0:
             return drop.moment_nm
-        return drop_moment_for_peak(self.plant_si, math.radians(drop.target_peak_deg))
+        peak, _ = step_peak_ss(self.plant_ss)
+        return math.radians(drop.target_peak_deg) / peak
 
     def reset(self) -> None:
         """Everything at rest, actuator centred, no drop, no command; time goes on."""
@@ -280,8 +324,7 @@ class RigSimulator:
         if mode == 'release':
             angle = math.radians(self.params.drop.release_angle_deg)
             self.scenario_moment_nm = 0.0
-            self._hold = np.zeros(self._n)
-            self._hold[0] = angle
+            self._hold = angle * self._hold_unit
             self.x[:self._n] = self._hold
             self.drop_start_ns = self.t_ns + int(round(self.params.drop.hold_s * NS))
             if self.drop_start_ns <= self.t_ns:
@@ -355,5 +398,5 @@ class RigSimulator:
             lvdt_left_v=self.lvdt_left.sample(zl), lvdt_right_v=self.lvdt_right.sample(zr))
 
     def plant_states(self) -> FloatArray:
-        """The plant's states (observability form, SI), a copy."""
+        """The plant's states (SI), a copy: observability form, or the half-car's 8 states."""
         return self.x[:self._n].copy()

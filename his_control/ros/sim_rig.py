@@ -46,9 +46,11 @@ class SimRigNode(Node):
                               'use_sim_time on sim_rig')
         model_path = config_path(p.model_file)
         start_ns = NS if p.publish_clock else self.get_clock().now().nanoseconds
-        self.rig = RigSimulator(p, load_model(model_path).si(), start_ns)
+        # plant half_car: the physical model of half_car.*, the model file is not read.
+        file_plant = load_model(model_path).si() if p.plant == 'transfer_function' else None
+        self.rig = RigSimulator(p, file_plant, start_ns)
         self.get_logger().info(
-            f'plant {model_path}: poles '
+            f'plant {model_path if file_plant is not None else "half_car"}: poles '
             f'{", ".join(f"{z:.3f}" for z in self.rig.plant_si.poles())} rad/s; '
             f'drop moment {self.rig.drop_moment_nm:.2f} N*m; '
             f'{"sim time x" + str(p.real_time_factor) if p.publish_clock else "real time"}')
