@@ -1,16 +1,21 @@
 #!/usr/bin/env python3
-"""Regenerate the reference bags: passive step and release drop tests of ``sim_rig``.
+"""Regenerate the reference bags: drop tests of ``sim_rig`` with the whole chain running.
 
-Each bag is recorded by the ``mcap_recorder`` node from a ``sim_rig`` running faster than real
-time (``publish_clock``, ``real_time_factor`` 3 by default), both as their own processes on a
-claimed domain: reset the rig, start the recorder (``use_sim_time``: log times are rig times), wait
-until it lists every topic, 1.5 s of rest, ``/sim_rig/drop_test`` (a release is held
-by the crane for ``drop.hold_s`` first), then ``--duration`` seconds of rig time after the
-drop instant (the ``drop`` flag of ``sim/truth``), then SIGINT to every node (the recorder
-closes the bag). A bag in which the recorder counted lost messages is recorded again.
+Each bag is recorded by the ``mcap_recorder`` node from the full graph of
+:func:`his_control.ros.experiment.start_graph` (``sim_rig`` with ``publish_clock`` and
+``lockstep``, ``real_time_factor`` 4 by default; ``lvdt_left``, ``lvdt_right``,
+``roll_estimator``, ``lqr_controller``), every node its own process on a claimed domain. In
+lockstep the rig waits for each sample's command, so a run is deterministic up to noise and
+goes at about real-time speed. Per bag: set the controller's mode and preset (an active step
+engages before the drop, an active release at the release), reset the rig, start the recorder
+(``use_sim_time``: log times are rig times), wait until it lists every topic, 1.5 s of rest,
+``/sim_rig/drop_test`` (a release is held by the crane for ``drop.hold_s`` first), then
+``--duration`` seconds of rig time after the drop instant (the ``drop`` flag of
+``sim/truth``), then SIGINT to every node (the recorder closes the bag). A bag in which the
+recorder counted lost messages is recorded again.
 
     .venv/bin/python tools/record_reference_bags.py            # into bags/reference/
-    .venv/bin/python tools/record_reference_bags.py --out /tmp/ref --duration 4
+    .venv/bin/python tools/record_reference_bags.py --out /tmp/ref --bags passive_step
 """
 from __future__ import annotations
 
@@ -35,15 +40,23 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from his_control.recording.bag_reader import Bag, read_bag
-from his_control.resources import config_path
+from his_control.ros.experiment import start_graph
 from his_control.ros.graph import Graph, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
 
 ROOT = Path(__file__).resolve().parent.parent
-#: What a drop report and a replay into lvdt_driver need; /clock is made again by bag_player.
+#: What a drop report, a replay into lvdt_driver and an offline replay of the chain
+#: (``his_drop_report --replay-chain``) need; /clock is made again by bag_player.
 TOPICS = ['sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2',
-          'lvdt/left/raw', 'lvdt/right/raw', '/diagnostics']
+          'lvdt/left/raw', 'lvdt/right/raw', '/diagnostics', 'lvdt/left/displacement',
+          'lvdt/right/displacement', 'roll/measured', 'roll/estimate', 'actuator/speed_cmd']
 NS = 1_000_000_000
+#: bag name -> (drop mode, controller mode, design preset)
+BAGS = {'passive_step': ('step', 'passive', 'moderate'),
+        'moderate_step': ('step', 'active', 'moderate'),
+        'aggressive_step': ('step', 'active', 'aggressive'),
+        'passive_release': ('release', 'passive', 'moderate')}
+DEFAULT_BAGS = ('passive_step', 'moderate_step', 'aggressive_step')
 
 
 class Failed(RuntimeError):
@@ -65,6 +78,7 @@ class Operator:
         self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
         self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
         self.params = AsyncParameterClient(self.node, 'sim_rig')
+        self.lqr = AsyncParameterClient(self.node, 'lqr_controller')
 
     def _on_truth(self, msg: JointState) -> None:
         self.t_ns = stamp_to_ns(msg.header.stamp)
@@ -90,13 +104,14 @@ class Operator:
             raise Failed(f'{client.srv_name} refused: {res.message}')  # type: ignore
         return str(res.message)
 
-    def set_param(self, name: str, value: object) -> None:
-        """Set one sim_rig parameter; Failed with the reason if refused."""
-        future = self.params.set_parameters([Parameter(name, value=value)])
-        self.wait(f'parameter {name}', future.done, 10.0)
+    def set_param(self, name: str, value: object, node: str = 'sim_rig') -> None:
+        """Set one parameter of ``node`` (sim_rig or lqr_controller); Failed if refused."""
+        client = self.params if node == 'sim_rig' else self.lqr
+        future = client.set_parameters([Parameter(name, value=value)])
+        self.wait(f'parameter {name} of {node}', future.done, 10.0)
         result = future.result().results[0]
         if not result.successful:
-            raise Failed(f'sim_rig refused {name}={value!r}: {result.reason}')
+            raise Failed(f'{node} refused {name}={value!r}: {result.reason}')
 
     def close(self) -> None:
         self.executor.remove_node(self.node)
@@ -153,8 +168,8 @@ def _check(out: Path, recorder_log: Path) -> Bag:
 
 
 def record(mode: str, out: Path, rtf: float, duration_s: float, domain: int,
-           log_dir: Path) -> Path:
-    """Record one passive drop test of ``mode`` into the bag folder ``out``."""
+           log_dir: Path, ctrl_mode: str = 'passive', preset: str = 'moderate') -> Path:
+    """Record one drop test of ``mode`` (controller ``ctrl_mode``, ``preset``) into ``out``."""
     previous = out.with_name(out.name + '.previous')
     if previous.exists():
         shutil.rmtree(previous)
@@ -163,17 +178,23 @@ def record(mode: str, out: Path, rtf: float, duration_s: float, domain: int,
     rclpy.init(context=ctx, domain_id=domain)
     op = None
     try:
-        with Graph(domain, log_dir / mode) as graph:
-            graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
-                        params={'publish_clock': True, 'real_time_factor': rtf})
+        with Graph(domain, log_dir / out.name) as graph:
+            start_graph(graph, rtf)
             op = Operator(ctx, graph)
-            op.wait('sim_rig services', lambda: op.drop.service_is_ready()
-                    and op.params.services_are_ready(), 30.0)
+            op.wait('sim_rig and lqr_controller services', lambda: op.drop.service_is_ready()
+                    and op.params.services_are_ready() and op.lqr.services_are_ready(), 60.0)
+            op.set_param('mode', 'passive', 'lqr_controller')
+            op.set_param('design.preset', preset, 'lqr_controller')
             op.set_param('drop.mode', mode)
             op.trigger(op.reset)
-            description = (f'Reference bag: passive {mode} drop test of the simulated rig '
-                           f'(sim_rig, real_time_factor {rtf:g}, {duration_s:g} s of rig time '
-                           'after the drop), recorded by tools/record_reference_bags.py.')
+            if mode == 'step' and ctrl_mode == 'active':
+                op.set_param('mode', 'active', 'lqr_controller')
+            what = 'passive' if ctrl_mode == 'passive' else f'active ({preset} LQR)'
+            description = (f'Reference bag: {what} {mode} drop test of the simulated rig '
+                           f'with the whole chain (sim_rig in lockstep, real_time_factor '
+                           f'{rtf:g}, lvdt_left, lvdt_right, roll_estimator, lqr_controller; '
+                           f'{duration_s:g} s of rig time after the drop), recorded by '
+                           'tools/record_reference_bags.py.')
             # The recorder writes into the final folder name; the previous bag waits
             # aside until the new one is complete.
             if out.exists():
@@ -190,11 +211,13 @@ def record(mode: str, out: Path, rtf: float, duration_s: float, domain: int,
             op.wait('1.5 s of rest', lambda: op.t_ns - start >= 3 * NS // 2, 20.0)
             _say(f'{mode}: {op.trigger(op.drop)}')
             op.wait('the drop', lambda: op.drop_ns is not None, 30.0)
+            if mode == 'release' and ctrl_mode == 'active':
+                op.set_param('mode', 'active', 'lqr_controller')
             drop_ns = op.drop_ns or 0
             # A margin: the recorder may lag the rig by a few tens of ms (wall) at SIGINT.
             op.wait(f'{duration_s:g} s after the drop',
-                    lambda: op.t_ns - drop_ns >= (duration_s + 1.5) * NS,
-                    duration_s / rtf * 3 + 30)
+                    lambda: op.t_ns - drop_ns >= (duration_s + 0.3) * NS,
+                    duration_s * 3 + 30)
             # The recorder fetches the nodes' parameters as it discovers them, meanwhile:
             # they must be in the bag (metadata.yaml is rewritten when they arrive).
             op.wait('sim_rig parameters in the bag', lambda: _has_rig_params(out), 15.0)
@@ -216,31 +239,38 @@ def record(mode: str, out: Path, rtf: float, duration_s: float, domain: int,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Record both reference bags; the exit code says whether it worked."""
+    """Record the reference bags; the exit code says whether it worked."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--out', type=Path, default=ROOT / 'bags' / 'reference',
-                        help='folder for passive_step/ and passive_release/')
-    parser.add_argument('--speed', type=float, default=3.0,
-                        help='real-time factor (3: 6 topics at 600 msg/s each, which the '
-                        'Python recorder keeps up with on a busy 2-core machine; 5 works on '
-                        'an idle one)')
-    parser.add_argument('--duration', type=float, default=8.0,
-                        help='rig seconds recorded after each drop (8)')
+                        help='folder for the bag folders (default bags/reference/)')
+    parser.add_argument('--bags', default=','.join(DEFAULT_BAGS),
+                        help=f'bags to record, comma separated, of {", ".join(BAGS)} '
+                        f'(default {",".join(DEFAULT_BAGS)})')
+    parser.add_argument('--speed', type=float, default=4.0,
+                        help='real-time factor of sim_rig (4; in lockstep the rig waits for '
+                        'each command, so it runs at about real-time speed anyway)')
+    parser.add_argument('--duration', type=float, default=6.5,
+                        help='rig seconds recorded after each drop (6.5: a bag under 1 MB)')
     parser.add_argument('--attempts', type=int, default=3,
                         help='tries per bag: a bag with lost messages is recorded again (3)')
     args = parser.parse_args(argv)
+    names = [n.strip() for n in args.bags.split(',') if n.strip()]
+    unknown = [n for n in names if n not in BAGS]
+    if unknown or not names:
+        parser.error(f'--bags takes {", ".join(BAGS)}; not {", ".join(unknown) or "nothing"}')
     domain = free_domain_id()
     with tempfile.TemporaryDirectory(prefix='refbags_') as logs:
-        for mode in ('step', 'release'):
+        for name in names:
+            mode, ctrl_mode, preset = BAGS[name]
             for attempt in range(1, args.attempts + 1):
                 try:
-                    record(mode, args.out / f'passive_{mode}', args.speed, args.duration,
-                           domain, Path(logs))
+                    record(mode, args.out / name, args.speed, args.duration, domain,
+                           Path(logs), ctrl_mode, preset)
                     break
                 except (Failed, RuntimeError) as exc:
                     _say(f'attempt {attempt} of {args.attempts} failed: {exc}')
             else:
-                _say(f'FAILED: no complete {mode} bag; try a lower --speed')
+                _say(f'FAILED: no complete {name} bag; try a lower --speed')
                 return 1
     return 0
 

@@ -13,7 +13,10 @@ seconds of it):
   motor speed (rad/s), from ``actuator/state`` (or the truth);
 - the peak circuit pressure (largest of P1, P2, kPa) and the largest pressure difference.
 
-Writes one PNG per bag and ``drop_report.md`` (the table, also printed) into ``--out``. A
+Writes one PNG per bag and ``drop_report.md`` (the table, also printed) into ``--out``. With
+``--replay-chain`` it also replays each bag's LVDT voltages and actuator states through the
+nodes' chain offline (:func:`his_control.analysis.chain_replay.replay_chain`) and prints, per
+bag, how far the offline roll estimate (rad) and command (rad/s) are from the recorded ones. A
 damaged bag gives one line per damaged place on stderr and the report of what could be read;
 the exit code is non-zero only when a bag gave nothing to report.
 """
@@ -30,6 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from his_control import __version__
+from his_control.analysis.chain_replay import TOPICS as REPLAY_TOPICS
+from his_control.analysis.chain_replay import replay_chain
 from his_control.core.errors import HisControlError
 from his_control.core.lvdt import roll_from_displacements
 from his_control.core.metrics import ResponseMetrics, response_metrics
@@ -316,8 +321,10 @@ def _actuator_and_pressure(bag: Bag, truth: list[tuple[int, Any]], result: DropR
     if peaks:
         result.peak_pressure_kpa = max(peaks) / 1e3
     p1, p2 = result.extra.get('p1'), result.extra.get('p2')
-    if p1 is not None and p2 is not None and p1.y.size == p2.y.size:
-        result.peak_dp_kpa = float(np.max(np.abs(p1.y - p2.y)))
+    if p1 is not None and p2 is not None and p1.y.size and p2.y.size:
+        # The two topics need not hold the same samples (one may be lost): P2 at P1's stamps.
+        p2_at_p1 = np.interp(p1.t_ns, p2.t_ns, p2.y)
+        result.peak_dp_kpa = float(np.max(np.abs(p1.y - p2_at_p1)))
 
 
 def plot(result: DropResult, path: Path) -> Path:
@@ -401,6 +408,9 @@ def main(argv: list[str] | None = None) -> int:
                         help='folder for the plots and drop_report.md (default ./drop_report)')
     parser.add_argument('--window', type=float, default=None,
                         help='seconds after the drop to analyse (default: to the end)')
+    parser.add_argument('--replay-chain', action='store_true',
+                        help='also replay each bag through the chain offline and compare the '
+                        'roll estimate and command with the recorded ones')
     args = parser.parse_args(argv)
     if args.window is not None and not (args.window > 0 and math.isfinite(args.window)):
         parser.error('--window must be a positive number of seconds')
@@ -408,13 +418,19 @@ def main(argv: list[str] | None = None) -> int:
     failed = 0
     for path in args.bags:
         try:
-            bag = read_bag(path, TOPICS)
+            bag = read_bag(path, TOPICS + REPLAY_TOPICS if args.replay_chain else TOPICS)
         except BagReadError as exc:
             print(f'his_drop_report: {exc}', file=sys.stderr)
             failed += 1
             continue
         for damage in bag.damage:
             print(f'his_drop_report: {damage}', file=sys.stderr)
+        if args.replay_chain:
+            try:
+                replay = replay_chain(bag)
+                print(f'his_drop_report: {path}: chain replay: {replay.summary()}')
+            except HisControlError as exc:
+                print(f'his_drop_report: {path}: chain replay: {exc}', file=sys.stderr)
         try:
             result = analyse(bag, args.window)
         except HisControlError as exc:

@@ -18,6 +18,7 @@ import time
 from typing import Any, Callable
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -127,6 +128,10 @@ class BagPlayerNode(Node):
         finally:
             self.done.set()
         if self._on_end is not None and p.exit_at_end and not self._stop.is_set():
+            # Reliable subscribers may still be taking the last messages: wait for their
+            # acknowledgements (bounded) so leaving does not drop them.
+            for pub in self.publishers_by_topic.values():
+                pub.wait_for_all_acked(Duration(seconds=1.0))
             self.get_logger().info(f'end of the bag: {self.published} messages published')
             self._on_end()
 
