@@ -24,25 +24,19 @@ import re
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
-from typing import Callable
 
 import rclpy
 import yaml
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_srvs.srv import Trigger
 
 from his_control.recording.bag_reader import Bag, read_bag
 from his_control.ros.experiment import start_graph
 from his_control.ros.graph import Graph, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
+from his_control.ros.operator import GraphOperator, StageError
 
 ROOT = Path(__file__).resolve().parent.parent
 #: What a drop report, a replay into lvdt_driver and an offline replay of the chain
@@ -59,26 +53,15 @@ BAGS = {'passive_step': ('step', 'passive', 'moderate'),
 DEFAULT_BAGS = ('passive_step', 'moderate_step', 'aggressive_step')
 
 
-class Failed(RuntimeError):
-    """A step of the recording failed; the message says which and why."""
-
-
-class Operator:
-    """This tool's node: the rig's services and parameters, and its ground-truth clock."""
+class Operator(GraphOperator):
+    """This tool's node: drives the graph (GraphOperator), follows the rig's time and drop."""
 
     def __init__(self, ctx: Context, graph: Graph) -> None:
-        self.graph = graph
-        self.node = Node('reference_operator', context=ctx)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
+        super().__init__(ctx, graph, 'reference_operator')
         self.t_ns = 0
         self.drop_ns: int | None = None
         self.node.create_subscription(JointState, 'sim/truth', self._on_truth, QoSProfile(
             depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
-        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
-        self.params = AsyncParameterClient(self.node, 'sim_rig')
-        self.lqr = AsyncParameterClient(self.node, 'lqr_controller')
 
     def _on_truth(self, msg: JointState) -> None:
         self.t_ns = stamp_to_ns(msg.header.stamp)
@@ -86,37 +69,9 @@ class Operator:
         if self.drop_ns is None and 'drop' in names and msg.position[names.index('drop')] > 0.5:
             self.drop_ns = self.t_ns
 
-    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
-        """Spin until ``predicate()``; Failed naming ``what`` after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        while not predicate():
-            if time.monotonic() > deadline:
-                raise Failed(f'timed out after {timeout_s:.0f} s waiting for {what}')
-            self.graph.check_alive()
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def trigger(self, client: object) -> str:
-        """Call a Trigger service; Failed if it refuses."""
-        future = client.call_async(Trigger.Request())  # type: ignore[attr-defined]
-        self.wait(f'service {client.srv_name}', future.done, 10.0)  # type: ignore
-        res = future.result()
-        if not res.success:
-            raise Failed(f'{client.srv_name} refused: {res.message}')  # type: ignore
-        return str(res.message)
-
     def set_param(self, name: str, value: object, node: str = 'sim_rig') -> None:
-        """Set one parameter of ``node`` (sim_rig or lqr_controller); Failed if refused."""
-        client = self.params if node == 'sim_rig' else self.lqr
-        future = client.set_parameters([Parameter(name, value=value)])
-        self.wait(f'parameter {name} of {node}', future.done, 10.0)
-        result = future.result().results[0]
-        if not result.successful:
-            raise Failed(f'{node} refused {name}={value!r}: {result.reason}')
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.executor.shutdown()
+        """Set one parameter of ``node``; StageError if refused."""
+        self.set_params(node, {name: value})
 
 
 def _say(msg: str) -> None:
@@ -158,12 +113,12 @@ def _check(out: Path, recorder_log: Path) -> Bag:
     _say(closing[-1] if closing else 'the recorder did not report closing the bag')
     lost = re.search(r'(\d+) lost$', closing[-1]) if closing else None
     if lost is None or int(lost.group(1)) > 0:
-        raise Failed(f'{out}: the recorder lost messages (a busy machine?): '
-                     f'{closing[-1] if closing else "no closing report"}')
+        raise StageError(f'{out}: the recorder lost messages (a busy machine?): '
+                         f'{closing[-1] if closing else "no closing report"}')
     bag = read_bag(out)
     if not bag.ok:
-        raise Failed(f'{out}: the bag did not close cleanly: '
-                     f'{"; ".join(str(d) for d in bag.damage)}')
+        raise StageError(f'{out}: the bag did not close cleanly: '
+                         f'{"; ".join(str(d) for d in bag.damage)}')
     return bag
 
 
@@ -181,8 +136,7 @@ def record(mode: str, out: Path, rtf: float, duration_s: float, domain: int,
         with Graph(domain, log_dir / out.name) as graph:
             start_graph(graph, rtf)
             op = Operator(ctx, graph)
-            op.wait('sim_rig and lqr_controller services', lambda: op.drop.service_is_ready()
-                    and op.params.services_are_ready() and op.lqr.services_are_ready(), 60.0)
+            op.wait('sim_rig and lqr_controller services', op.ready, 60.0)
             op.set_param('mode', 'passive', 'lqr_controller')
             op.set_param('design.preset', preset, 'lqr_controller')
             op.set_param('drop.mode', mode)
@@ -267,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                     record(mode, args.out / name, args.speed, args.duration, domain,
                            Path(logs), ctrl_mode, preset)
                     break
-                except (Failed, RuntimeError) as exc:
+                except (StageError, RuntimeError) as exc:
                     _say(f'attempt {attempt} of {args.attempts} failed: {exc}')
             else:
                 _say(f'FAILED: no complete {name} bag; try a lower --speed')

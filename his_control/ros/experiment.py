@@ -24,19 +24,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import FluidPressure, JointState
-from std_srvs.srv import Trigger
 
 from his_control.analysis.experiment_report import DropRun, Identification, write_report
 from his_control.core.model_io import load_model
@@ -44,16 +39,13 @@ from his_control.core.closed_loop import DropTrace
 from his_control.resources import config_path
 from his_control.domains import claim_domain
 from his_control.ros.graph import Graph
+from his_control.ros.operator import GraphOperator, StageError
 from his_control.ros.msgs import stamp_to_ns
 
 NS = 1_000_000_000
 #: (label, controller mode, preset) of the drop runs, in order
 RUNS = (('passive', 'passive', 'moderate'), ('moderate', 'active', 'moderate'),
         ('aggressive', 'active', 'aggressive'))
-
-
-class StageError(RuntimeError):
-    """A stage of the job failed; the message says which and why."""
 
 
 @dataclass
@@ -74,14 +66,11 @@ class Recording:
             v.clear()
 
 
-class Operator:
-    """The job's node: calls services and sets parameters of the graph, records topics."""
+class Operator(GraphOperator):
+    """The job's node: drives the graph (GraphOperator) and records its topics."""
 
     def __init__(self, ctx: Context, graph: Graph) -> None:
-        self.graph = graph
-        self.node = Node('his_experiment', context=ctx)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
+        super().__init__(ctx, graph, 'his_experiment')
         self.rec = Recording()
         sub = self.node.create_subscription
         # A deep queue: the job records every sample even when it is busy for a moment.
@@ -93,10 +82,6 @@ class Operator:
             sub(FluidPressure, f'his/pressure/{name}', self._pressure(name), qos)
         self.fvi: dict[str, str] = {}
         sub(DiagnosticStatus, 'fvi/progress', self._on_fvi, qos)
-        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
-        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
-        self.params = {name: AsyncParameterClient(self.node, name)
-                       for name in ('sim_rig', 'lqr_controller')}
 
     def _on_truth(self, msg: JointState) -> None:
         p, v = msg.position, msg.velocity
@@ -120,34 +105,6 @@ class Operator:
                                             msg.fluid_pressure))
         return callback
 
-    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
-        """Spin until ``predicate()``; StageError naming ``what`` after ``timeout_s``."""
-        deadline = time.monotonic() + timeout_s
-        while not predicate():
-            if time.monotonic() > deadline:
-                raise StageError(f'timed out after {timeout_s:.0f} s waiting for {what}')
-            self.graph.check_alive()
-            self.executor.spin_once(timeout_sec=0.02)
-
-    def trigger(self, client: Any) -> str:
-        """Call a Trigger service; StageError if it refuses."""
-        future = client.call_async(Trigger.Request())
-        self.wait(f'service {client.srv_name}', future.done, 10.0)
-        res = future.result()
-        if not res.success:
-            raise StageError(f'{client.srv_name} refused: {res.message}')
-        return str(res.message)
-
-    def set_params(self, node: str, values: dict[str, object]) -> None:
-        """Set parameters of ``node`` atomically; StageError with its reason if refused."""
-        client = self.params[node]
-        future = client.set_parameters_atomically(
-            [Parameter(k, value=v) for k, v in values.items()])
-        self.wait(f'parameters {list(values)} on {node}', future.done, 10.0)
-        result = future.result().result
-        if not result.successful:
-            raise StageError(f'{node} refused {values}: {result.reason}')
-
     def rig_time_ns(self) -> int:
         """The newest rig time heard."""
         return int(self.rec.truth[-1][0]) if self.rec.truth else 0
@@ -156,11 +113,6 @@ class Operator:
         """Wait until the rig's time passes ``t_ns``."""
         span = max(0.0, (t_ns - self.rig_time_ns()) / NS)
         self.wait(what, lambda: self.rig_time_ns() >= t_ns, span / rtf * 4 + 30)
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.executor.shutdown()
 
 
 def _progress(msg: str) -> None:
@@ -320,9 +272,7 @@ def main(argv: list[str] | None = None) -> int:
                       f'{"real time" if rtf == 1.0 else f"sim time x{rtf:g}"})')
             start_graph(graph, rtf)
             op = Operator(ctx, graph)
-            op.wait('sim_rig services and parameters',
-                    lambda: op.drop.service_is_ready()
-                    and all(c.services_are_ready() for c in op.params.values()), 60.0)
+            op.wait('sim_rig services and parameters', op.ready, 60.0)
             op.wait('a valid roll estimate', lambda: bool(op.rec.estimate)
                     and op.rec.estimate[-1][2] > 0.5, 60.0)
             ident = Identification()

@@ -1,0 +1,74 @@
+"""The node a job uses to drive a running graph: services, parameters, waiting with a reason.
+
+Used by ``his_experiment`` and the reference-bag tool. Every wait checks that the graph's
+processes are still alive, so a crashed node ends the job with its log instead of a timeout.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_srvs.srv import Trigger
+
+from his_control.ros.graph import Graph
+
+
+class StageError(RuntimeError):
+    """A stage of a job failed; the message says which and why."""
+
+
+class GraphOperator:
+    """One node and executor on ``ctx``, with the rig's services and parameter clients."""
+
+    def __init__(self, ctx: Context, graph: Graph, name: str,
+                 param_nodes: tuple[str, ...] = ('sim_rig', 'lqr_controller')) -> None:
+        self.graph = graph
+        self.node = Node(name, context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
+        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
+        self.params = {n: AsyncParameterClient(self.node, n) for n in param_nodes}
+
+    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Spin until ``predicate()``; StageError naming ``what`` after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise StageError(f'timed out after {timeout_s:.0f} s waiting for {what}')
+            self.graph.check_alive()
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def ready(self) -> bool:
+        """True when the rig's services and every parameter service answer."""
+        return self.drop.service_is_ready() and self.reset.service_is_ready() and \
+            all(c.services_are_ready() for c in self.params.values())
+
+    def trigger(self, client: Any) -> str:
+        """Call a Trigger service; StageError if it refuses."""
+        future = client.call_async(Trigger.Request())
+        self.wait(f'service {client.srv_name}', future.done, 10.0)
+        res = future.result()
+        if not res.success:
+            raise StageError(f'{client.srv_name} refused: {res.message}')
+        return str(res.message)
+
+    def set_params(self, node: str, values: dict[str, object]) -> None:
+        """Set parameters of ``node`` atomically; StageError with its reason if refused."""
+        future = self.params[node].set_parameters_atomically(
+            [Parameter(k, value=v) for k, v in values.items()])
+        self.wait(f'parameters {list(values)} on {node}', future.done, 10.0)
+        result = future.result().result
+        if not result.successful:
+            raise StageError(f'{node} refused {values}: {result.reason}')
+
+    def close(self) -> None:
+        """Destroy the node and the executor."""
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown()
