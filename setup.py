@@ -14,6 +14,7 @@ NODES = {
     'fvi_sweep': 'his_control.ros.fvi_sweep:main',
     'mcap_recorder': 'his_control.ros.mcap_recorder:main',
     'bag_player': 'his_control.ros.bag_player:main',
+    'control_loop': 'his_control.ros.control_loop:main',   # the loop's nodes in one process
 }
 TOOLS = {
     'his_experiment': 'his_control.ros.experiment:entry',

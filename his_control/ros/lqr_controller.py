@@ -9,7 +9,10 @@ Subscribes ``roll/estimate`` (JointState: 'roll', 'estimate_valid', 'x1'..'xn') 
 ``actuator/state`` (JointState 'his_piston' position, m). Publishes ``actuator/speed_cmd``
 (JointState 'his_motor' velocity, rad/s), stamped when it is issued (one time line for the
 regular commands and the watchdog's stops; the age of the estimate behind a command is the
-watchdog's business and is reported on ``/diagnostics``). Service ``~/set_active``
+watchdog's business and is reported on ``/diagnostics``). With ``publish_command_source``
+also ``actuator/speed_cmd/source`` (sensor_msgs/TimeReference: header.stamp = the command's
+stamp, time_ref = the stamp of the estimate it used, i.e. of the LVDT samples), for latency
+measurement (``bench/bench_loop.py``). Service ``~/set_active``
 (std_srvs/SetBool) switches the mode. A preset or model change redesigns the gains and swaps
 them whole; a design that fails is refused.
 """
@@ -17,9 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, TimeReference
+from std_msgs.msg import Header
 from std_srvs.srv import SetBool
 
 from his_control.core.controller import Command, LqrController, LqrControllerParams
@@ -38,6 +43,10 @@ class LqrControllerNode(LifecycleNode):
     def __init__(self, **kwargs: object) -> None:
         super().__init__('lqr_controller', **kwargs)
         self.declare_parameter('autostart', False)
+        self.declare_parameter('publish_command_source', False, ParameterDescriptor(
+            read_only=True, description='also publish actuator/speed_cmd/source: the stamp '
+            'of the estimate behind each command (latency measurement)'))
+        self.pub_source = None
         self.controller: LqrController | None = None
         self.pub_cmd = None
         self._model_text = ''
@@ -68,6 +77,9 @@ class LqrControllerNode(LifecycleNode):
             self.create_subscription(JointState, 'actuator/state', self._on_actuator,
                                      STATE_QOS)]
         self._srv = self.create_service(SetBool, '~/set_active', self._on_set_active)
+        if self.get_parameter('publish_command_source').value:
+            self.pub_source = self.create_publisher(TimeReference, 'actuator/speed_cmd/source',
+                                                    STATE_QOS)
         self._watchdog = self.create_timer(0.02, self._on_watchdog)
         d = self.controller.design
         self.get_logger().info(
@@ -101,6 +113,9 @@ class LqrControllerNode(LifecycleNode):
         self.destroy_service(self._srv)
         self.destroy_timer(self._watchdog)
         self.destroy_lifecycle_publisher(self.pub_cmd)
+        if self.pub_source is not None:
+            self.destroy_publisher(self.pub_source)
+            self.pub_source = None
         self.pub_cmd = None
         self.controller = None
 
@@ -169,6 +184,11 @@ class LqrControllerNode(LifecycleNode):
         now = self.get_clock().now().nanoseconds
         self._age.append((now - stamp) / 1e9)
         self._publish(cmd, now)
+        if self.pub_source is not None and self.pub_cmd is not None and \
+                self.pub_cmd.is_activated:
+            self.pub_source.publish(TimeReference(
+                header=Header(stamp=ns_to_stamp(now)),
+                time_ref=msg.header.stamp, source='roll/estimate'))
 
     def _on_watchdog(self) -> None:
         if self.controller is None:

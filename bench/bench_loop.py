@@ -1,0 +1,288 @@
+#!/usr/bin/env python3
+"""Benchmark (not a test): closed-loop latency through the ROS graph, against bare rclpy.
+
+The loop is rig -> two LVDT drivers -> estimator -> controller -> rig, each a process. The
+latency of one cycle runs from the LVDT sample's stamp (the rig's sample time) to the motor
+speed command that used it arriving at a subscriber in another process (this script's probe,
+where the rig would receive it); the controller says which sample each command used on
+``actuator/speed_cmd/source`` (``publish_command_source``). Per rate and variant, over a
+window of ``--seconds``: median, p99 and maximum latency, the latency at issue (in the
+controller), cycles without a command (missed), commands later than one period, the rig's
+overruns and the CPU use of each process (% of one core).
+
+Variants:
+
+- ``baseline``: ``bench/pingpong.py``, five bare rclpy processes relaying the same message
+  types over the same hops with QoS as the suite's, spun by ``rclpy``'s default
+  ``SingleThreadedExecutor``; ``baseline-events`` the same on the events executor;
+- ``before``: the suite as of ``--before`` (a git commit, run from a temporary worktree);
+- ``after-single``: the current suite on the single-threaded executor;
+- ``after``: the current suite, default configuration (separate processes);
+- ``composed``: the current suite's loop in one process (``control_loop``), one executor.
+
+    .venv/bin/python bench/bench_loop.py --quick                # 200 Hz, 3 s, a few variants
+    .venv/bin/python bench/bench_loop.py                        # 200/500/1000 Hz, 60 s each
+    .venv/bin/python bench/bench_loop.py --rates 1000 --variants baseline,after --seconds 20
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState, TimeReference
+
+from his_control.ros.graph import Graph, free_domain_id
+from his_control.ros.msgs import stamp_to_ns
+from his_control.ros.runner import make_executor
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from procstat import cpu_seconds  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+PINGPONG = Path(__file__).resolve().parent / 'pingpong.py'
+#: The commit before the loop work (the trace topic and executor parameter, old hot paths).
+BEFORE_REF = ''
+VARIANTS = ('baseline', 'baseline-events', 'before', 'after-single', 'after', 'composed')
+PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+                       reliability=ReliabilityPolicy.RELIABLE)
+SUITE = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller')
+
+
+@dataclass
+class Probe:
+    """Receipt times of commands, their source stamps and the rig's diagnostics."""
+
+    rx: list[tuple[int, int]] = field(default_factory=list)        # (cmd stamp, rx ns)
+    source: list[tuple[int, int]] = field(default_factory=list)    # (cmd stamp, sample ns)
+    rig: dict[str, str] = field(default_factory=dict)
+
+    def on_cmd(self, msg: JointState) -> None:
+        self.rx.append((stamp_to_ns(msg.header.stamp), time.time_ns()))
+
+    def on_source(self, msg: TimeReference) -> None:
+        self.source.append((stamp_to_ns(msg.header.stamp), stamp_to_ns(msg.time_ref)))
+
+    def on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == 'sim_rig: rig':
+                self.rig = {kv.key: kv.value for kv in status.values}
+
+
+def overrides(rate: float, executor: str | None) -> dict[str, object]:
+    """The node-keyed parameter file of one run: the loop at ``rate``, active, traced."""
+    common = {} if executor is None else {'executor': executor}
+    return {
+        'sim_rig': {'ros__parameters': {**common, 'publish_rate_hz': rate,
+                                        'physics_rate_hz': 1000.0 if rate <= 1000 else rate}},
+        **{f'lvdt_{s}': {'ros__parameters': {**common, 'sample_rate_hz': rate}}
+           for s in ('left', 'right')},
+        'roll_estimator': {'ros__parameters': dict(common)},
+        'lqr_controller': {'ros__parameters': {**common, 'autostart': True, 'mode': 'active',
+                                               'publish_command_source': True}},
+    }
+
+
+def worktree(ref: str, work: Path) -> Path:
+    """A checkout of ``ref`` under ``work`` (git worktree, detached)."""
+    path = work / f'before_{ref[:10]}'
+    if not path.exists():
+        subprocess.run(['git', '-C', str(ROOT), 'worktree', 'add', '--detach', '--force',
+                        str(path), ref], check=True, capture_output=True)
+    return path
+
+
+def start_variant(variant: str, rate: float, graph: Graph, work: Path,
+                  before_ref: str) -> dict[str, int]:
+    """Start the processes of ``variant``; {name: pid}."""
+    if variant.startswith('baseline'):
+        executor = 'events' if variant == 'baseline-events' else 'single'
+        pids = {}
+        for role in ('ctrl', 'join', 'left', 'right', 'source'):
+            log = open(graph.log_dir / f'pingpong_{role}.log', 'wb')  # noqa: SIM115
+            popen = subprocess.Popen(
+                [sys.executable, str(PINGPONG), role, '--rate', str(rate),
+                 '--executor', executor], stdout=log, stderr=subprocess.STDOUT,
+                env=graph.env, start_new_session=True)
+            graph.nodes.append(_Proc(role, popen, log))
+            pids[role] = popen.pid
+        return pids
+    executor = 'single' if variant == 'after-single' else None
+    params = work / f'params_{variant}_{int(rate)}.yaml'
+    params.write_text(yaml.safe_dump(overrides(rate, executor)))
+    if variant == 'before':
+        tree = worktree(before_ref, work)
+        graph.env['PYTHONPATH'] = str(tree)
+        graph.env['HIS_CONTROL_SHARE'] = str(tree)
+    if variant == 'composed':
+        proc = graph.start('control_loop', params_files=[params])
+        return {'control_loop': proc.popen.pid}
+    pids = {}
+    for name in SUITE:
+        exe = 'lvdt_driver' if name.startswith('lvdt') else name
+        cfg = 'lvdt_driver.yaml' if name.startswith('lvdt') else f'{name}.yaml'
+        proc = graph.start(exe, name=name if exe != name else None,
+                           params_files=[_config(variant, work, before_ref, cfg), params])
+        pids[name] = proc.popen.pid
+    return pids
+
+
+class _Proc:
+    """A non-node process in a Graph's list, so that Graph.stop() stops it too."""
+
+    def __init__(self, name: str, popen: subprocess.Popen[bytes], log: object) -> None:
+        self.name, self.popen, self.log_file = name, popen, log
+        self.log_path = Path(getattr(log, 'name', ''))
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def log_tail(self, lines: int = 20) -> str:
+        try:
+            return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
+        except OSError:
+            return ''
+
+
+def _config(variant: str, work: Path, before_ref: str, name: str) -> Path:
+    base = worktree(before_ref, work) if variant == 'before' else ROOT
+    return base / 'config' / name
+
+
+def measure(variant: str, rate: float, seconds: float, work: Path,
+            before_ref: str) -> dict[str, object]:
+    """Run one variant at one rate; its figures."""
+    domain = free_domain_id()
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('loop_probe', context=ctx)
+    probe = Probe()
+    node.create_subscription(JointState, 'actuator/speed_cmd', probe.on_cmd, PROBE_QOS)
+    node.create_subscription(TimeReference, 'actuator/speed_cmd/source', probe.on_source,
+                             PROBE_QOS)
+    node.create_subscription(DiagnosticArray, '/diagnostics', probe.on_diag, PROBE_QOS)
+    executor = make_executor('events', ctx)
+    executor.add_node(node)
+
+    def spin_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+    try:
+        with Graph(domain, work / f'logs_{variant}_{int(rate)}') as graph:
+            pids = start_variant(variant, rate, graph, work, before_ref)
+            deadline = time.monotonic() + 60.0
+            while len(probe.source) < rate * 2:       # two seconds of traced commands
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f'{variant} at {rate:g} Hz: no traced commands')
+                _check(graph)
+                spin_for(0.1)
+            spin_for(1.0)
+            cpu0 = {k: cpu_seconds(p) for k, p in pids.items()}
+            t0 = time.time_ns()
+            overruns0 = int(probe.rig.get('overruns', 0))
+            spin_for(seconds)
+            t1 = time.time_ns()
+            cpu1 = {k: cpu_seconds(p) for k, p in pids.items()}
+            _check(graph)
+            overruns = int(probe.rig.get('overruns', 0)) - overruns0
+            spin_for(0.5)                              # the last commands arrive
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return figures(probe, t0, t1, rate, {k: (cpu1[k] - cpu0[k]) / (seconds) for k in pids},
+                   overruns)
+
+
+def _check(graph: Graph) -> None:
+    for proc in graph.nodes:
+        if not proc.alive():
+            raise RuntimeError(f'{proc.name} exited ({proc.popen.returncode}):\n'
+                               f'{proc.log_tail()}')
+
+
+def figures(probe: Probe, t0: int, t1: int, rate: float, cpu: dict[str, float],
+            overruns: int) -> dict[str, object]:
+    """Latency statistics of the samples stamped in [t0, t1)."""
+    rx = dict(probe.rx)
+    issued, delivered, samples = [], [], set()
+    for cmd_ns, sample_ns in probe.source:
+        if not t0 <= sample_ns < t1 or sample_ns in samples:
+            continue
+        samples.add(sample_ns)
+        issued.append(cmd_ns - sample_ns)
+        if cmd_ns in rx:
+            delivered.append(rx[cmd_ns] - sample_ns)
+    expected = int(round((t1 - t0) / 1e9 * rate))
+    d = np.array(delivered, dtype=float) / 1e3
+    i = np.array(issued, dtype=float) / 1e3
+    if d.size == 0:
+        raise RuntimeError('no command arrived in the window')
+    return {'commands': len(samples), 'expected': expected,
+            'missed': max(0, expected - len(samples)),
+            'late': int(np.sum(d > 1e6 / rate)), 'overruns': overruns,
+            'median_us': float(np.median(d)), 'p99_us': float(np.percentile(d, 99)),
+            'max_us': float(np.max(d)), 'issue_median_us': float(np.median(i)),
+            'cpu': {k: 100.0 * v for k, v in cpu.items()}}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--quick', action='store_true', help='200 Hz, 3 s, four variants')
+    parser.add_argument('--rates', default='200,500,1000')
+    parser.add_argument('--seconds', type=float, default=60.0)
+    parser.add_argument('--variants', default=','.join(VARIANTS))
+    parser.add_argument('--before', default=BEFORE_REF,
+                        help='git commit of the "before" variant (default %(default)s)')
+    opts = parser.parse_args()
+    if opts.quick:
+        opts.rates, opts.seconds = '200', 3.0
+        opts.variants = 'baseline,after-single,after,composed'
+    variants = [v for v in opts.variants.split(',') if v]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        parser.error(f'unknown variant {", ".join(bad)}; known: {", ".join(VARIANTS)}')
+    if 'before' in variants and not opts.before:
+        parser.error('the before variant needs --before REF')
+    rates = [float(r) for r in opts.rates.split(',')]
+    print(f'# closed-loop latency, {os.cpu_count()} cores, {opts.seconds:g} s per run '
+          f'(sample stamp -> command at a subscriber in another process)\n')
+    print('| rate Hz | variant | commands | missed | late | median µs | p99 µs | max µs | '
+          'at issue µs | x baseline | CPU % per process |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    with tempfile.TemporaryDirectory(prefix='bench_loop_') as tmp:
+        work = Path(tmp)
+        try:
+            for rate in rates:
+                base = None
+                for variant in variants:
+                    f = measure(variant, rate, opts.seconds, work, opts.before)
+                    if variant == 'baseline':
+                        base = f['median_us']
+                    ratio = f'{f["median_us"] / base:.2f}' if base else 'n/a'
+                    cpu = ', '.join(f'{k} {v:.0f}' for k, v in f['cpu'].items())
+                    print(f'| {rate:g} | {variant} | {f["commands"]}/{f["expected"]} | '
+                          f'{f["missed"]} | {f["late"]} | {f["median_us"]:.0f} | '
+                          f'{f["p99_us"]:.0f} | {f["max_us"]:.0f} | '
+                          f'{f["issue_median_us"]:.0f} | {ratio} | {cpu} '
+                          f'(sum {sum(f["cpu"].values()):.0f}) |', flush=True)
+        finally:
+            subprocess.run(['git', '-C', str(ROOT), 'worktree', 'prune'], capture_output=True)
+
+
+if __name__ == '__main__':
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    main()

@@ -1,0 +1,90 @@
+"""``control_loop``: the loop's nodes composed in one process, spun by one executor.
+
+The same node classes as the separate executables (``sim_rig``, ``lvdt_left``/``lvdt_right``
+from ``lvdt_driver``, ``roll_estimator``, ``lqr_controller``), each with its own name,
+parameter file from config/ and parameters, sharing one context (one DDS participant) and one
+executor. Messages between them still go through the middleware, but within one process::
+
+    control_loop                                # all five, on the default executor
+    control_loop --nodes lvdt_left,lvdt_right,roll_estimator,lqr_controller   # the real rig
+    control_loop --executor single --ros-args --params-file my_overrides.yaml
+
+``--ros-args`` apply to every node (after its config file, so a node-keyed YAML file there
+overrides it). ``bench/bench_loop.py`` compares this with the separate processes.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from functools import partial
+from typing import Callable
+
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+
+from his_control.resources import config_path
+from his_control.ros.lqr_controller import LqrControllerNode
+from his_control.ros.lvdt_driver import LvdtDriverNode
+from his_control.ros.roll_estimator import RollEstimatorNode
+from his_control.ros.runner import DEFAULT_EXECUTOR, EXECUTORS, run_nodes
+from his_control.ros.sim_rig import SimRigNode
+
+#: node name -> (class, its config file); the drivers are renamed from ``lvdt_driver``.
+NODES: dict[str, tuple[Callable[..., Node], str]] = {
+    'sim_rig': (SimRigNode, 'sim_rig.yaml'),
+    'lvdt_left': (LvdtDriverNode, 'lvdt_driver.yaml'),
+    'lvdt_right': (LvdtDriverNode, 'lvdt_driver.yaml'),
+    'roll_estimator': (RollEstimatorNode, 'roll_estimator.yaml'),
+    'lqr_controller': (LqrControllerNode, 'lqr_controller.yaml'),
+}
+
+
+def user_ros_args(argv: list[str]) -> list[str]:
+    """The ``--ros-args`` part of ``argv`` (without the flag; up to a ``--``)."""
+    out: list[str] = []
+    inside = False
+    for arg in argv:
+        if arg == '--ros-args':
+            inside = True
+        elif arg == '--' and inside:
+            inside = False
+        elif inside:
+            out.append(arg)
+    return out
+
+
+def factories(names: list[str], ros_args: list[str]) -> list[Callable[[], Node]]:
+    """One constructor per node: its config file, its name, then the user's arguments."""
+    out = []
+    for name in names:
+        cls, yaml_name = NODES[name]
+        cli = ['--ros-args', '--params-file', str(config_path(yaml_name)),
+               '-r', f'__node:={name}', *ros_args]
+        out.append(partial(cls, cli_args=cli, use_global_arguments=False))
+    return out
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    """The options before ``--ros-args``; an unknown node or executor is refused."""
+    parser = argparse.ArgumentParser(prog='control_loop', description=__doc__.split('\n')[0])
+    parser.add_argument('--nodes', default=','.join(NODES),
+                        help=f'comma-separated, of: {", ".join(NODES)} (default all)')
+    parser.add_argument('--executor', default=DEFAULT_EXECUTOR, choices=EXECUTORS)
+    opts = parser.parse_args(remove_ros_args(argv)[1:])
+    names = [n.strip() for n in opts.nodes.split(',') if n.strip()]
+    unknown = [n for n in names if n not in NODES]
+    if unknown or not names:
+        parser.error(f'--nodes: unknown {", ".join(unknown)}' if unknown else
+                     '--nodes: give at least one node')
+    if len(set(names)) != len(names):
+        parser.error('--nodes: a node is named twice')
+    opts.names = names
+    return opts
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the composed loop until Ctrl-C or shutdown."""
+    argv = list(sys.argv if args is None else args)
+    opts = parse(argv)
+    run_nodes('control_loop', factories(opts.names, user_ros_args(argv)), argv,
+              executor=opts.executor)
