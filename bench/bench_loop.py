@@ -54,7 +54,7 @@ from procstat import cpu_seconds  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 PINGPONG = Path(__file__).resolve().parent / 'pingpong.py'
 #: The commit before the loop work (the trace topic and executor parameter, old hot paths).
-BEFORE_REF = ''
+BEFORE_REF = 'd33336d3f5615d19cb1999f2576ef44c4be1d1e7'
 VARIANTS = ('baseline', 'baseline-events', 'before', 'after-single', 'after', 'composed')
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                        reliability=ReliabilityPolicy.RELIABLE)

@@ -7,7 +7,7 @@ executor. Messages between them still go through the middleware, but within one 
 
     control_loop                                # all five, on the default executor
     control_loop --nodes lvdt_left,lvdt_right,roll_estimator,lqr_controller   # the real rig
-    control_loop --executor single --ros-args --params-file my_overrides.yaml
+    control_loop --ros-args -p executor:=single --params-file my_overrides.yaml
 
 ``--ros-args`` apply to every node (after its config file, so a node-keyed YAML file there
 overrides it). ``bench/bench_loop.py`` compares this with the separate processes.
@@ -69,7 +69,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog='control_loop', description=__doc__.split('\n')[0])
     parser.add_argument('--nodes', default=','.join(NODES),
                         help=f'comma-separated, of: {", ".join(NODES)} (default all)')
-    parser.add_argument('--executor', default=DEFAULT_EXECUTOR, choices=EXECUTORS)
+    parser.add_argument('--executor', choices=EXECUTORS,
+                        help='default: the nodes\' executor parameter '
+                        f'(default {DEFAULT_EXECUTOR})')
     opts = parser.parse_args(remove_ros_args(argv)[1:])
     names = [n.strip() for n in opts.nodes.split(',') if n.strip()]
     unknown = [n for n in names if n not in NODES]

@@ -32,7 +32,8 @@ from his_control.core.errors import ConfigError, HisControlError, SampleError
 from his_control.core.lqr import design_lqr
 from his_control.core.model_io import load_model
 from his_control.resources import config_path
-from his_control.ros.msgs import STATE_QOS, diag_status, joint_state, ns_to_stamp, stamp_to_ns
+from his_control.ros.msgs import (STATE_QOS, STREAM_QOS, diag_status, joint_state, ns_to_stamp,
+                                  stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -57,8 +58,11 @@ class LqrControllerNode(LifecycleNode):
         self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.create_timer(1.0, self._on_diagnostics)
+        self._configure_error = ''
         if self.get_parameter('autostart').value:
-            self.trigger_configure()
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                # At start-up a configuration that cannot work is refused (exit 2).
+                raise ConfigError(f'autostart: configure failed: {self._configure_error}')
             self.trigger_activate()
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -67,10 +71,11 @@ class LqrControllerNode(LifecycleNode):
         try:
             self.controller = self._build(p)
         except HisControlError as exc:
+            self._configure_error = str(exc)
             self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
         self.pub_cmd = self.create_lifecycle_publisher(JointState, 'actuator/speed_cmd',
-                                                       STATE_QOS)
+                                                       STREAM_QOS)
         self._subs = [
             self.create_subscription(JointState, 'roll/estimate', self._on_estimate,
                                      STATE_QOS),
@@ -79,7 +84,7 @@ class LqrControllerNode(LifecycleNode):
         self._srv = self.create_service(SetBool, '~/set_active', self._on_set_active)
         if self.get_parameter('publish_command_source').value:
             self.pub_source = self.create_publisher(TimeReference, 'actuator/speed_cmd/source',
-                                                    STATE_QOS)
+                                                    STREAM_QOS)
         self._watchdog = self.create_timer(0.02, self._on_watchdog)
         d = self.controller.design
         self.get_logger().info(

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import importlib
+from array import array
 from typing import Any, Sequence
 
 from builtin_interfaces.msg import Time
@@ -20,6 +21,12 @@ SENSOR_QOS = qos_profile_sensor_data
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+#: Publishers of the loop's streams (states, estimates, commands): reliable, and half a
+#: second of history at 200 Hz, so a reliable reader that stalls (a recorder) misses nothing;
+#: the control subscribers keep STATE_QOS's short queue (the newest value matters).
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 #: /clock: reliable publisher, so best-effort and reliable subscribers both match it.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE)
@@ -41,9 +48,10 @@ def joint_state(t_ns: int, names: Sequence[str], position: Sequence[float],
     msg = JointState()
     msg.header.stamp = ns_to_stamp(t_ns)
     msg.name = list(names)
-    msg.position = [float(v) for v in position]
-    msg.velocity = [float(v) for v in velocity]
-    msg.effort = [float(v) for v in effort]
+    # array('d') is the field's own storage: no per-element conversion on assignment.
+    msg.position = array('d', position)
+    msg.velocity = array('d', velocity)
+    msg.effort = array('d', effort)
     return msg
 
 

@@ -17,6 +17,8 @@ While measurements are missing it publishes predictions at ``predict_rate_hz``. 
 """
 from __future__ import annotations
 
+from array import array
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
@@ -27,8 +29,8 @@ from his_control.core.errors import SampleError
 from his_control.core.estimator import NS, RollEstimate, RollEstimator, RollEstimatorParams
 from his_control.core.model_io import load_model
 from his_control.resources import config_path
-from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, diag_status, joint_state,
-                                  joint_velocity, ns_to_stamp, stamp_to_ns)
+from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, STREAM_QOS, diag_status, joint_velocity,
+                                  ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -45,14 +47,17 @@ class RollEstimatorNode(Node):
         model_path = config_path(p.model_file)
         self.core = RollEstimator(p, load_model(model_path).si())
         self._names = ['roll', 'estimate_valid', *self.core.filter.state_names]
+        n = len(self.core.filter.state_names)
+        self._cov_dims = [MultiArrayDimension(label='rows', size=n, stride=n * n),
+                          MultiArrayDimension(label='cols', size=n, stride=n)]
         self.get_logger().info(
             f'plant {model_path}: states {", ".join(self.core.filter.state_names)}; '
             f'measurement noise {p.measurement_noise_rad:.3g} rad')
 
-        self.pub_measured = self.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
-        self.pub_estimate = self.create_publisher(JointState, 'roll/estimate', STATE_QOS)
+        self.pub_measured = self.create_publisher(Vector3Stamped, 'roll/measured', STREAM_QOS)
+        self.pub_estimate = self.create_publisher(JointState, 'roll/estimate', STREAM_QOS)
         self.pub_cov = self.create_publisher(Float64MultiArray, 'roll/estimate/covariance',
-                                             STATE_QOS)
+                                             STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         for side in ('left', 'right'):
             self.create_subscription(
@@ -120,25 +125,26 @@ class RollEstimatorNode(Node):
             self._publish(est)
 
     def _publish(self, est: RollEstimate) -> None:
+        # The estimate first: the controller waits for it; the rest is for monitoring.
         stamp = ns_to_stamp(est.t_ns)
+        n = len(est.x)
+        js = JointState()
+        js.header.stamp = stamp
+        js.header.frame_id = FRAME
+        js.name = self._names
+        js.position = array('d', (est.roll_rad, 1.0 if est.valid else 0.0, *est.x))
+        js.velocity = array('d', (est.roll_rate_rad_s, *([0.0] * (n + 1))))
+        js.effort = array('d', (est.disturbance_nm, 0.0, *est.sigma))
+        self.pub_estimate.publish(js)
         if est.measured_roll_rad is not None:
             msg = Vector3Stamped()
             msg.header.stamp = stamp
             msg.header.frame_id = FRAME
             msg.vector.x = est.measured_roll_rad
             self.pub_measured.publish(msg)
-        n = len(est.x)
-        sigma = est.sigma
-        js = joint_state(est.t_ns, self._names,
-                         [est.roll_rad, 1.0 if est.valid else 0.0, *est.x],
-                         [est.roll_rate_rad_s, 0.0, *([0.0] * n)],
-                         [est.disturbance_nm, 0.0, *sigma])
-        js.header.frame_id = FRAME
-        self.pub_estimate.publish(js)
         cov = Float64MultiArray()
-        cov.layout.dim = [MultiArrayDimension(label='rows', size=n, stride=n * n),
-                          MultiArrayDimension(label='cols', size=n, stride=n)]
-        cov.data = [float(v) for v in est.P.ravel()]
+        cov.layout.dim = self._cov_dims
+        cov.data = array('d', est.P.ravel())
         self.pub_cov.publish(cov)
 
     def _on_diagnostics(self) -> None:

@@ -23,8 +23,8 @@ from his_control.core.model_io import load_model
 from his_control.core.params import to_flat
 from his_control.core.rig import NS, RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
-from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, diag_status, joint_state,
-                                  joint_velocity, ns_to_stamp, stamp_to_ns)
+from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, diag_status,
+                                  joint_state, joint_velocity, ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -57,10 +57,10 @@ class SimRigNode(Node):
 
         self.pub_left = self.create_publisher(Vector3Stamped, 'lvdt/left/raw', SENSOR_QOS)
         self.pub_right = self.create_publisher(Vector3Stamped, 'lvdt/right/raw', SENSOR_QOS)
-        self.pub_actuator = self.create_publisher(JointState, 'actuator/state', STATE_QOS)
-        self.pub_p1 = self.create_publisher(FluidPressure, 'his/pressure/p1', STATE_QOS)
-        self.pub_p2 = self.create_publisher(FluidPressure, 'his/pressure/p2', STATE_QOS)
-        self.pub_truth = self.create_publisher(JointState, 'sim/truth', STATE_QOS)
+        self.pub_actuator = self.create_publisher(JointState, 'actuator/state', STREAM_QOS)
+        self.pub_p1 = self.create_publisher(FluidPressure, 'his/pressure/p1', STREAM_QOS)
+        self.pub_p2 = self.create_publisher(FluidPressure, 'his/pressure/p2', STREAM_QOS)
+        self.pub_truth = self.create_publisher(JointState, 'sim/truth', STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.pub_clock = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                           if p.publish_clock else None)
