@@ -259,8 +259,10 @@ def analyse(bag: Bag, window_s: float | None = None) -> DropResult:
     if found is None:
         measured = _measured_roll(bag, notes)
         if measured is None:
+            undecodable = notes[len(bag.damage):]   # why a topic that is there gave nothing
+            why = f' ({"; ".join(undecodable)})' if undecodable else ''
             raise DropReportError(f'{bag.path}: no sim/truth, roll/measured or LVDT '
-                                  'displacements with a drop in them')
+                                  f'displacements with a drop in them{why}')
         roll, source = measured
         i = first_sudden_change(roll.y)
         if i is None or i == 0:

@@ -75,7 +75,8 @@ class LqrController:
         self.params = params
         self.design = design
         self.integral = 0.0
-        self._last_est_ns: int | None = None
+        self._last_est_ns: int | None = None      # last valid estimate (the integral's dt)
+        self._last_seen_ns: int | None = None     # last estimate of any kind (the watchdog)
         self._last_roll = 0.0
         self._piston_m: float | None = None
         self._piston_ns: int | None = None
@@ -101,6 +102,7 @@ class LqrController:
     def on_estimate(self, stamp_ns: int, valid: bool, states_si: np.ndarray) -> Command:
         """The command for one estimate; ``states_si`` = plant states x_1..x_n (SI)."""
         p = self.params
+        self._last_seen_ns = stamp_ns
         states = np.asarray(states_si, dtype=float)
         if not valid or states.shape != (self.design.K_si.size - 2,) or \
                 not np.all(np.isfinite(states)):
@@ -132,9 +134,14 @@ class LqrController:
         return self._count(cmd)
 
     def watchdog(self, now_ns: int) -> Command | None:
-        """A stop command when the last estimate is older than the timeout, else None."""
-        if self._last_est_ns is None or \
-                now_ns - self._last_est_ns > self.params.estimate_timeout_s * NS:
+        """A stop command when the last estimate is older than the timeout, else None.
+
+        Any estimate counts, an invalid one too: it has had its zero command already
+        (status 'invalid'), and the watchdog is for estimates that stop coming. Counting only
+        valid ones would report a flagged-invalid estimate as 'stale'.
+        """
+        if self._last_seen_ns is None or \
+                now_ns - self._last_seen_ns > self.params.estimate_timeout_s * NS:
             return self._count(Command(0.0, 'stale'))
         return None
 

@@ -616,6 +616,7 @@ class RollKalmanFilter:
     """
 
     def __init__(self, params: RollEstimatorParams, plant_si: TransferFunction) -> None:
+        plant_si.require_stable('roll estimator')
         ss = observability_form(plant_si)
         n_p = ss.n_states
         aug = params.estimate_disturbance

@@ -301,13 +301,27 @@ def multisine_phases(harmonics: list[int], n_samples: int,
     return np.mod(best + np.pi, 2.0 * np.pi) - np.pi, best_cf
 
 
+def multisine_lines(params: FviParams) -> tuple[int, float, list[int]]:
+    """Samples per base period ``n0``, base frequency ``f0`` (Hz) and the harmonic numbers
+    of a multisine (cheap: what :func:`multisine_plan` refuses, without the phases)."""
+    n0 = int(round(params.sample_rate_hz / params.f_min_hz))
+    f0 = params.sample_rate_hz / n0
+    h_max = int(math.floor(params.f_max_hz / f0 + 1e-9))
+    return n0, f0, log_harmonics(h_max, params.count)
+
+
+def check_plan(params: FviParams) -> None:
+    """ConfigError when no excitation plan fits ``params`` (fast: no phase optimisation)."""
+    if params.excitation == 'multisine':
+        multisine_lines(params)
+    else:
+        stepped_plan(params)
+
+
 def multisine_plan(params: FviParams) -> ExcitationPlan:
     """One periodic segment: ``count`` log-spaced harmonics of ``f0 ~ f_min`` up to ``f_max``."""
     fs = params.sample_rate_hz
-    n0 = int(round(fs / params.f_min_hz))
-    f0 = fs / n0
-    h_max = int(math.floor(params.f_max_hz / f0 + 1e-9))
-    harmonics = log_harmonics(h_max, params.count)
+    n0, f0, harmonics = multisine_lines(params)
     phases, _ = multisine_phases(harmonics, max(n0, 16 * harmonics[-1]))
     tau = np.arange(n0 * 8) / (n0 * 8 * f0)
     unit = np.sin(2 * np.pi * f0 * np.outer(tau, harmonics) + phases).sum(axis=1)

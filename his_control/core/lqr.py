@@ -175,7 +175,9 @@ def lqr_gain(A: FloatArray, B: FloatArray, Q: FloatArray,
 
 
 def design_lqr(plant_si: TransferFunction, params: LqrDesignParams) -> LqrDesign:
-    """Solve the CARE for the augmented model; refuse uncontrollable or unstable results."""
+    """Solve the CARE for the augmented model; refuse unstable plants (ModelError), and
+    uncontrollable or unstable results."""
+    plant_si.require_stable('LQR design')
     model = augmented_model(plant_si, params)
     n_aug = model.A.shape[0]
     ctrb = np.hstack([np.linalg.matrix_power(model.A, k) @ model.B for k in range(n_aug)])

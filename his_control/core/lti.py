@@ -81,6 +81,17 @@ class TransferFunction:
         """True when every pole has a negative real part."""
         return bool(np.all(self.poles().real < 0.0))
 
+    def require_stable(self, what: str) -> None:
+        """ModelError (one line, with the poles) unless every pole is in the left half-plane.
+
+        The rig's roll plant is stable (it has a spring); a model with a pole at or right of
+        the imaginary axis is a wrong file or a failed identification.
+        """
+        if not self.is_stable():
+            poles = ', '.join(f'{p.real:.4g}{p.imag:+.4g}j' for p in self.poles())
+            raise ModelError(f'{what}: the plant model is not stable (poles {poles} rad/s; '
+                             'every pole needs a negative real part)')
+
     def freqresp(self, omega_rad_s: FloatArray) -> NDArray[np.complex128]:
         """Complex response at the angular frequencies ``omega_rad_s`` (rad/s), shape (N,)."""
         s = 1j * np.asarray(omega_rad_s, dtype=float)

@@ -23,6 +23,7 @@ import yaml
 
 from his_control.core.errors import ModelError
 from his_control.core.lti import TransferFunction
+from his_control.core.params import yaml_reason
 
 #: Input units and their size in N·m.
 INPUT_UNITS: dict[str, float] = {'N*m': 1.0, 'kN*m': 1000.0}
@@ -94,7 +95,7 @@ def load_model(path: str | Path) -> PlantModel:
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ModelError(f'model file {path} is not valid YAML: {exc}') from None
+        raise ModelError(f'model file {path} is not valid YAML: {yaml_reason(exc)}') from None
     return model_from_mapping(doc, str(path))
 
 

@@ -175,25 +175,44 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
+def yaml_reason(exc: Exception) -> str:
+    """One line for a YAML or OS error: where (line, column) and what."""
+    if isinstance(exc, OSError):
+        return exc.strerror or type(exc).__name__
+    mark = getattr(exc, 'problem_mark', None)
+    problem = getattr(exc, 'problem', None) or ' '.join(str(exc).split())
+    where = f'line {mark.line + 1}, column {mark.column + 1}: ' if mark is not None else ''
+    return f'{where}{problem}'
+
+
 def load_node_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
     """Read the ``ros__parameters`` of ``node_name`` from a ROS 2 parameter file, flattened.
 
-    Accepts the node name with or without a leading slash, and the ``/**`` wildcard.
+    Accepts the node name with or without a leading slash, and the ``/**`` wildcard. A file
+    that cannot be read, is not YAML, is not a mapping of node names, or has no section for
+    ``node_name`` raises ConfigError (one line: the file and the reason).
     """
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read parameter file {path}: {exc}') from None
+        raise ConfigError(f'cannot read parameter file {path}: {yaml_reason(exc)}') from None
     if not isinstance(doc, Mapping):
-        raise ConfigError(f'parameter file {path}: expected a mapping of node names')
+        raise ConfigError(f'parameter file {path}: expected a mapping of node names, got '
+                          f'{type(doc).__name__}')
     params: dict[str, Any] = {}
+    found = False
     for key in ('/**', node_name, '/' + node_name.lstrip('/')):
         section = doc.get(key)
         if section is None:
             continue
+        found = True
         if not isinstance(section, Mapping) or not isinstance(
                 section.get('ros__parameters'), Mapping):
             raise ConfigError(f'parameter file {path}: {key} has no ros__parameters mapping')
         params.update(_flatten(section['ros__parameters']))
+    if not found:
+        sections = ', '.join(str(k) for k in doc) or 'none'
+        raise ConfigError(f'parameter file {path}: no section for node {node_name} '
+                          f'(sections: {sections})')
     return params

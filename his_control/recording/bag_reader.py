@@ -12,6 +12,8 @@ decoder factory), so a type that is installed nowhere still decodes.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import re
 import struct
 import zlib
@@ -81,6 +83,7 @@ class Bag:
     complete_files: int = 0
     _decoders: dict[tuple[str, str], Callable[[bytes], Any]] = field(default_factory=dict,
                                                                      repr=False)
+    _undecodable: dict[str, BagDecodeError] = field(default_factory=dict, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -120,6 +123,18 @@ class Bag:
         decoder = self._decoders.get(key)
         if decoder is not None:
             return decoder
+        refused = self._undecodable.get(info.name)
+        if refused is not None:
+            raise refused      # once per topic: the same reason, not a new attempt per message
+        try:
+            decoder = self._new_decoder(info)
+        except BagDecodeError as exc:
+            self._undecodable[info.name] = exc
+            raise
+        self._decoders[key] = decoder
+        return decoder
+
+    def _new_decoder(self, info: TopicInfo) -> Callable[[bytes], Any]:
         if info.message_encoding != 'cdr':
             raise BagDecodeError(f'{info.name}: message encoding {info.message_encoding!r} '
                                  'is not cdr')
@@ -131,13 +146,15 @@ class Bag:
         schema = Schema(id=len(self._decoders) + 1, name=info.type_name, encoding='ros2msg',
                         data=info.schema_text.encode())
         try:
-            decoder = DecoderFactory().decoder_for('cdr', schema)
+            # The vendored rosidl parser prints its own complaint to stderr before raising:
+            # the reason goes into the one-line error instead.
+            with contextlib.redirect_stderr(io.StringIO()):
+                decoder = DecoderFactory().decoder_for('cdr', schema)
         except Exception as exc:  # noqa: BLE001 (a third-party parser: one line out)
             raise BagDecodeError(f'{info.name} ({info.type_name}): schema does not parse: '
                                  f'{_one_line(exc)}') from None
         if decoder is None:
             raise BagDecodeError(f'{info.name}: no decoder for {info.type_name}')
-        self._decoders[key] = decoder
         return decoder
 
 

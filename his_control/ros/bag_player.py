@@ -13,6 +13,7 @@ for parameters and services. With ``exit_at_end`` the process ends after the las
 """
 from __future__ import annotations
 
+import re
 import threading
 import time
 from typing import Any, Callable
@@ -22,6 +23,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from his_control.core.errors import ConfigError
@@ -37,6 +39,23 @@ from his_control.ros.runner import run_node
 
 #: Longest wait for ``wait_for_subscribers`` before the replay starts anyway.
 _SUBSCRIBER_WAIT_S = 30.0
+
+
+_TYPE_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*/(msg/)?[A-Za-z][A-Za-z0-9_]*')
+
+
+def publishable_class(type_name: str) -> Any:
+    """The installed ROS message class of a bag's ``type_name``; SchemaError (one line) when
+    the name is malformed, the type is not installed, or it is no ROS 2 message."""
+    if not _TYPE_NAME.fullmatch(type_name):
+        raise SchemaError(f'message type {type_name!r} is not of the form pkg/msg/Type')
+    cls = message_class(type_name)
+    try:
+        check_is_valid_msg_type(cls)
+    except Exception as exc:  # noqa: BLE001 (rclpy raises several kinds here)
+        raise SchemaError(f'{type_name} is not a ROS 2 message type: '
+                          f'{" ".join(str(exc).split())[:120]}') from None
+    return cls
 
 
 class BagPlayerNode(Node):
@@ -68,7 +87,7 @@ class BagPlayerNode(Node):
         for source, out in sorted({(i.source_topic, i.topic) for i in self.items}):
             info = bag.topics[source]
             try:
-                cls = message_class(info.type_name)
+                cls = publishable_class(info.type_name)
             except SchemaError as exc:
                 # A type not installed here cannot be published: replay the others.
                 self.get_logger().warning(f'not replaying {source}: {exc}')
@@ -176,4 +195,4 @@ def main(args: list[str] | None = None) -> None:
         # At the end, shut the context down: run_node's spin returns and the process exits.
         return BagPlayerNode(on_end=lambda: rclpy.try_shutdown())
 
-    run_node('bag_player', factory, args)
+    run_node('bag_player', factory, args, default_executor='single')

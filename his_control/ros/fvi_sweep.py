@@ -39,7 +39,7 @@ from std_srvs.srv import Trigger
 
 from his_control.analysis.fvi_report import Results, write_results
 from his_control.core.errors import ConfigError, HisControlError
-from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan
+from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan, check_plan
 from his_control.core.model_io import PlantModel, load_model
 from his_control.resources import config_path
 from his_control.ros.msgs import STATE_QOS, diag_status, ns_to_stamp, stamp_to_ns
@@ -59,6 +59,14 @@ _LEVELS = {'info': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
 
 
+def check_configuration(p: FviParams) -> None:
+    """HisControlError (one line) when configure would refuse ``p``: no excitation plan
+    fits, or the reference model file is missing or malformed."""
+    check_plan(p)
+    if p.reference_model:
+        load_model(config_path(p.reference_model))
+
+
 def _joint_value(msg: JointState, joint: str, field: str) -> float:
     """``position`` or ``effort`` of ``joint``; KeyError / IndexError when absent."""
     values = getattr(msg, field)
@@ -71,6 +79,9 @@ class FviSweepNode(LifecycleNode):
     def __init__(self, **kwargs: object) -> None:
         super().__init__('fvi_sweep', **kwargs)
         self.binding = ParamBinding(self, FviParams, on_change=self._check_change)
+        # What configure would refuse is refused at start (the process exits with the
+        # reason) instead of leaving an idle node that fails later.
+        check_configuration(self.binding.value)
         self.session: FviSession | None = None
         self.results: Results | None = None
         self.reference: PlantModel | None = None
@@ -170,6 +181,7 @@ class FviSweepNode(LifecycleNode):
                                                                'aborting'):
             raise ConfigError('parameters are fixed while a sweep runs: abort or deactivate '
                               'first')
+        check_configuration(new)
         changed = [k for k in _TOPIC_FIELDS if getattr(old, k) != getattr(new, k)]
         if changed and self._pub_moment is not None:
             raise ConfigError(f'{", ".join(changed)}: the subscriptions are made at configure; '
@@ -314,4 +326,4 @@ class FviSweepNode(LifecycleNode):
 
 def main(args: list[str] | None = None) -> None:
     """Run ``fvi_sweep`` until Ctrl-C or shutdown."""
-    run_node('fvi_sweep', FviSweepNode, args)
+    run_node('fvi_sweep', FviSweepNode, args, default_executor='single')

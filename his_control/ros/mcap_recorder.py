@@ -13,8 +13,12 @@ timestamp. The bag holds the parameters of the running nodes (``ListParameters``
 
 Losses: each message's publication sequence number is compared with the previous one of its
 topic; a gap is a message the recorder never got (a queue overflow, a best-effort loss).
-Counted only for topics with one publisher (sequence numbers are per publisher) and where the
-middleware reports them (Fast DDS does).
+Counted only for topics that never had more than one publisher (sequence numbers are per
+publisher and the message info does not say which publisher sent a message: on a topic such
+as ``/diagnostics`` the numbers of several publishers interleave, and once one of them has
+gone the next discovery sees one publisher again; so the most publishers ever seen counts,
+and the graph is asked again before a gap is counted) and where the middleware reports them
+(Fast DDS does). ``/diagnostics`` names the topics with gaps.
 
 SIGINT and SIGTERM close the bag (footer, metadata.yaml): rclpy's SIGTERM handler shuts the
 context down; SIGINT is noted and the next tick (0.1 s) shuts it down, so no KeyboardInterrupt
@@ -90,6 +94,7 @@ class _TopicState:
 
     type_name: str
     publishers: int = 0
+    max_publishers: int = 0   # the most ever seen: above 1, sequence gaps are not losses
     received: int = 0
     gaps: int = 0
     first_seq: int | None = None
@@ -187,7 +192,7 @@ class McapRecorderNode(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.topics or topic in self._skipped or not self.selected(topic):
                 if topic in self.topics:
-                    self.topics[topic].publishers = self.count_publishers(topic)
+                    self._count_publishers(topic, self.topics[topic])
                 continue
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
@@ -209,7 +214,7 @@ class McapRecorderNode(Node):
             self._skipped[topic] = str(exc)
             self.get_logger().warning(f'not recording {topic}: {exc}')
             return
-        state = _TopicState(type_name, publishers=len(offered))
+        state = _TopicState(type_name, publishers=len(offered), max_publishers=len(offered))
         self.topics[topic] = state
         qos = subscription_qos(offered, self.binding.value.qos_depth)
         self.create_subscription(cls, topic, self._callback(topic, state), qos, raw=True)
@@ -224,8 +229,11 @@ class McapRecorderNode(Node):
                 return
             seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
             if seq is not None:
-                if state.last_seq is not None and state.publishers == 1 and \
-                        seq > state.last_seq + 1:
+                if state.last_seq is not None and seq > state.last_seq + 1 and \
+                        state.max_publishers == 1 and \
+                        self._count_publishers(topic, state) == 1:
+                    # (The count is from the last discovery: a publisher may have come since,
+                    # its numbers are its own, not a gap. So the graph is asked again.)
                     state.gaps += seq - state.last_seq - 1
                 if state.first_seq is None:
                     state.first_seq = seq
@@ -239,6 +247,11 @@ class McapRecorderNode(Node):
                 self._last_error = str(exc)
                 self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
         return on_message
+
+    def _count_publishers(self, topic: str, state: _TopicState) -> int:
+        state.publishers = self.count_publishers(topic)
+        state.max_publishers = max(state.max_publishers, state.publishers)
+        return state.max_publishers
 
     def _on_sigint(self, _signum: int, _frame: Any) -> None:
         # Python runs this between any two bytecodes: only note it (no locks, no raise).
@@ -342,6 +355,8 @@ class McapRecorderNode(Node):
             'files': len(self.writer.files),
             'topics': len(self.topics),
             'lost_sequence_gaps': gaps,
+            'lost_by_topic': ', '.join(f'{name} {t.gaps}' for name, t in
+                                       sorted(self.topics.items()) if t.gaps) or 'none',
             'dropped_before_clock': self._before_clock,
             'write_errors': self._write_errors,
             'skipped_topics': ', '.join(sorted(self._skipped)) or 'none',
@@ -368,4 +383,5 @@ class McapRecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Record until Ctrl-C, SIGTERM or shutdown; the bag is closed in every case."""
-    run_node('mcap_recorder', lambda: McapRecorderNode(quiet_sigint=True), args)
+    run_node('mcap_recorder', lambda: McapRecorderNode(quiet_sigint=True), args,
+             default_executor='single')

@@ -3,11 +3,13 @@
 :class:`ParamBinding` declares every field of a :class:`his_control.core.params.Params`
 subclass on a node, builds the object from the values the node was started with (YAML, launch
 overrides), and revalidates every change at run time: an invalid change is refused with the
-reason (``ros2 param set`` prints it) and nothing changes.
+reason (``ros2 param set`` prints it) and nothing changes. A name given to the node at start
+that it does not declare (a typo in the parameter file) is refused too: rclpy would ignore it.
 """
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import sys
 from typing import Any, Callable, Generic, TypeVar
 
@@ -17,12 +19,41 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from his_control.core.errors import HisControlError
+from his_control.core.errors import ConfigError, HisControlError
 from his_control.core.params import Params, flat_fields, from_flat, to_flat
 
 P = TypeVar('P', bound=Params)
 
 _BIG = sys.float_info.max
+
+#: Parameters a node gets after its binding (the runner's ``executor``) or from rclpy itself
+#: on demand (``qos_overrides.<topic>...``): never refused as unknown.
+LATE_PARAMETERS = ('executor',)
+_LATE_PREFIXES = ('qos_overrides.',)
+
+
+def unknown_overrides(node: Node) -> list[str]:
+    """Names given to ``node`` (``--params-file``, ``-p``, ``parameter_overrides``) that it
+    has not declared, sorted; rclpy itself ignores them silently."""
+    overrides = getattr(node, '_parameter_overrides', {}) or {}
+    return sorted(name for name in overrides
+                  if not node.has_parameter(name) and name not in LATE_PARAMETERS
+                  and not name.startswith(_LATE_PREFIXES))
+
+
+def check_overrides(node: Node) -> None:
+    """ConfigError (one line) naming every parameter given to ``node`` it does not have."""
+    unknown = unknown_overrides(node)
+    if not unknown:
+        return
+    declared = list(node._parameters)  # noqa: SLF001 (rclpy has no public list of names)
+    hints = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, declared, n=1)
+        hints.append(f'{name} (did you mean {close[0]}?)' if close else name)
+    raise ConfigError(f'unknown parameter(s) {", ".join(hints)} for node '
+                      f'{node.get_fully_qualified_name()}: not declared by it (a typo, or a '
+                      'section of the parameter file meant for another node?)')
 
 
 def _descriptor(name: str, f: dataclasses.Field[Any], value: Any,
@@ -58,7 +89,14 @@ class ParamBinding(Generic[P]):
 
     def __init__(self, node: Node, cls: type[P], prefix: str = '',
                  read_only: tuple[str, ...] = (),
-                 on_change: Callable[[P, P], None] | None = None) -> None:
+                 on_change: Callable[[P, P], None] | None = None,
+                 refuse_unknown: bool = True) -> None:
+        """Declare and read ``cls``'s fields on ``node``.
+
+        ``refuse_unknown``: a name given to the node that it has not declared by now (its
+        own parameters come first, the binding last) is refused with ConfigError instead of
+        ignored, as rclpy would; pass False when other parameters are declared later.
+        """
         self._node = node
         self._cls = cls
         self._prefix = prefix
@@ -81,6 +119,8 @@ class ParamBinding(Generic[P]):
                 node.declare_parameter(name, default, desc)
                 values[name] = node.get_parameter(name).value
         self.value: P = from_flat(cls, values, prefix)
+        if refuse_unknown:
+            check_overrides(node)
         self._names = set(defaults)
         node.add_on_set_parameters_callback(self._on_set)
 

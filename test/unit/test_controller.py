@@ -115,6 +115,22 @@ def test_watchdog(t0_si: TransferFunction) -> None:
     assert c.watchdog(NS + 60 * MS).speed_rad_s == 0.0
 
 
+def test_an_invalid_estimate_is_not_reported_stale(t0_si: TransferFunction) -> None:
+    """Invalid estimates still coming: each is answered 'invalid' (zero), and the watchdog,
+    which is for estimates that stop coming, stays quiet; it stops the motor once they stop."""
+    c = active(t0_si)
+    c.offer_piston(0.0, NS)
+    assert c.on_estimate(NS, True, np.array([0.01, 0.0])).status == 'active'
+    t = NS
+    for _ in range(20):                                  # 100 Hz invalid predictions
+        t += 10 * MS
+        cmd = c.on_estimate(t, False, np.array([0.01, 0.0]))
+        assert (cmd.status, cmd.speed_rad_s) == ('invalid', 0.0)
+        assert c.watchdog(t + 5 * MS) is None
+    assert c.count['stale'] == 0
+    assert c.watchdog(t + 60 * MS).status == 'stale'
+
+
 def test_swap_is_whole_and_bumpless(t0_si: TransferFunction) -> None:
     passive = make_controller(LqrControllerParams(), t0_si)
     passive.integral = 0.3

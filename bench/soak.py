@@ -1,0 +1,869 @@
+#!/usr/bin/env python3
+"""Soak (not a test): the closed loop at its default rate, recorded, for minutes; PASS or FAIL.
+
+The graph as separate processes: ``sim_rig`` (real time, ``config/sim_rig.yaml``: 200 Hz
+outputs), ``lvdt_left``, ``lvdt_right``, ``roll_estimator``, ``lqr_controller`` (autostart,
+mode active, moderate preset) and ``mcap_recorder`` recording every topic of the loop. A drop
+test every ``--drop-period`` seconds (``sim_rig/drop_test``, then ``sim_rig/reset`` half a
+period later) keeps the loop working. At the end the bag is read back
+(:func:`his_control.recording.bag_reader.read_bag`) and checked:
+
+* **messages**: per topic, the messages in the bag against what its publisher says it sent
+  between two of its own ``/diagnostics`` (sim_rig ``samples_published`` for its six topics,
+  by sample stamp, with the stamps checked contiguous at 5 ms; the drivers'
+  ``samples_published``; the estimator's ``samples_paired``; the controller's command counts),
+  windowed by the publisher's source timestamps; plus holes in each publisher's sequence
+  numbers and the recorder's own loss counters;
+* **memory**: RSS of every node process every ``--sample-s``; start/end and the least-squares
+  slope after the warm-up;
+* **timing**: per window (a minute; 5 s with ``--quick``) the estimate age at command time
+  (command stamp less the stamp of the newest estimate published before it) and the command
+  interval, median and p99; the rig's real-time factor and overruns;
+* **CPU** per node over the run.
+
+Thresholds (:class:`Limits`; why, in its docstring): any lost message FAILs; an RSS slope
+above 1024 kB/min (8192 with ``--quick``) FAILs; the last window's median / p99 age or p99
+interval worse than 2x the first window's plus 1 ms / 5 ms / 5 ms FAILs; rig samples skipped
+(overruns) in the last window more than in the first plus 1 % of a window's samples FAILs;
+no drop seen or no active command FAILs (the loop was not closed). ``--quick`` uses 5 s
+windows and looser timing limits (median 2 x + 5 ms, p99s 3 x + 20 ms).
+
+    .venv/bin/python bench/soak.py --quick          # ~25 s of loop, thresholds for it
+    .venv/bin/python bench/soak.py --minutes 10     # the soak
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import struct
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from procstat import cpu_seconds, rss_bytes  # noqa: E402
+
+NS = 1_000_000_000
+#: sim_rig's six 200 Hz outputs (one message per published sample)
+RIG_TOPICS = ('lvdt/left/raw', 'lvdt/right/raw', 'actuator/state', 'his/pressure/p1',
+              'his/pressure/p2', 'sim/truth')
+DISPLACEMENT = {'left': 'lvdt/left/displacement', 'right': 'lvdt/right/displacement'}
+ESTIMATOR_TOPICS = ('roll/measured', 'roll/estimate', 'roll/estimate/covariance')
+COMMAND = 'actuator/speed_cmd'
+DIAGNOSTICS = '/diagnostics'
+LOOP_TOPICS = (*RIG_TOPICS, *DISPLACEMENT.values(), *ESTIMATOR_TOPICS, COMMAND, DIAGNOSTICS)
+#: each node's status name on /diagnostics
+STATUS = {'sim_rig': 'sim_rig: rig', 'lvdt_left': 'lvdt_driver: left',
+          'lvdt_right': 'lvdt_driver: right', 'roll_estimator': 'roll_estimator',
+          'lqr_controller': 'lqr_controller', 'mcap_recorder': 'mcap_recorder: bag'}
+NODES = tuple(STATUS)
+#: controller command statuses: one published command each (the rest are flags)
+COMMAND_STATUSES = ('active', 'passive', 'invalid', 'stale', 'no_actuator')
+PASSIVE_PEAK_DEG = 4.56            # drop.target_peak_deg in config/sim_rig.yaml
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What FAILs, and why these numbers.
+
+    * Messages: none may be lost, not one (the recorder must keep up at this load; a loss is
+      a bug, not noise).
+    * Memory: a leak of one 100-byte object per 200 Hz sample is 1.2 MB/min; the bag's
+      growing summary (one chunk index a second in the recorder) is about 0.1 MB/min and the
+      allocators' steps are a few hundred kB. 1024 kB/min after the warm-up catches the first
+      and passes the others; in the quick run the fit spans 15 s, where one allocator step
+      of 1-2 MB is already 4-8 MB/min, so it only catches gross leaks (8192 kB/min).
+    * Timing: on a shared machine a minute's p99 moves by a few ms (one or two loop periods
+      of 5 ms) with the neighbours' load; a drift (a queue building up, work growing per
+      message) doubles it and keeps growing. So the last window FAILs if its median age is
+      above 2 x first + 1 ms, its p99 age or p99 command interval above 2 x first + 5 ms.
+    * Rig overruns (samples the rig skipped, > 50 ms behind): FAIL if the last window has
+      more than the first plus 1 % of a window's samples.
+    * The loop is closed: drops seen in sim/truth and active commands issued. The drop
+      peaks are printed, not judged: how well the loop controls depends on the CPU the
+      neighbours leave it (a starved loop goes stale and the drop is nearly passive).
+    * ``--quick``: 5 s windows hold ~1000 commands, so a p99 is the tenth-worst sample;
+      the first window also holds the start-up. Median 2 x + 5 ms, p99s 3 x + 20 ms there.
+    """
+
+    mem_slope_kb_min: float = 1024.0
+    age_median_factor: float = 2.0
+    age_median_slack_ms: float = 1.0
+    age_p99_factor: float = 2.0
+    age_p99_slack_ms: float = 5.0
+    interval_p99_factor: float = 2.0
+    interval_p99_slack_ms: float = 5.0
+    overrun_fraction: float = 0.01
+
+
+QUICK_LIMITS = Limits(mem_slope_kb_min=8192.0, age_median_slack_ms=5.0, age_p99_factor=3.0,
+                      age_p99_slack_ms=20.0, interval_p99_factor=3.0,
+                      interval_p99_slack_ms=20.0)
+
+
+@dataclass
+class TopicCount:
+    """One topic: messages its publisher says it sent in the window, and the bag's."""
+
+    topic: str
+    reference: str           # where the expected count comes from
+    expected: int
+    recorded: int
+    seq_gaps: int = 0        # holes in the publisher's sequence numbers in the window
+    stamp_holes: int = 0     # rig topics: missing 5 ms stamps not explained by overruns
+    bag_seq_gaps: int = 0    # sequence holes over the whole bag (start-up and end too)
+
+    @property
+    def lost(self) -> int:
+        """Messages expected and not in the bag (negative: more in the bag than sent)."""
+        return self.expected - self.recorded
+
+
+@dataclass
+class MemTrend:
+    """RSS of one process: first and last sample and the slope after the warm-up."""
+
+    start_kb: float
+    end_kb: float
+    slope_kb_min: float
+    samples: int
+
+
+@dataclass
+class TimingWindow:
+    """Loop timing in one window of the run (times in ms)."""
+
+    start_s: float
+    commands: int
+    age_median_ms: float
+    age_p99_ms: float
+    interval_median_ms: float
+    interval_p99_ms: float
+    interval_max_ms: float
+    overruns: int
+    window_samples: int
+
+
+@dataclass
+class Figures:
+    """Everything the verdict looks at (the script measures it; the tests fabricate it)."""
+
+    topics: list[TopicCount]
+    recorder: dict[str, int]                  # its own counters
+    bag_problems: list[str]
+    memory: dict[str, MemTrend]
+    timing: list[TimingWindow]
+    drop_peaks_deg: list[float]
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+# --- the verdict ------------------------------------------------------------------------------
+
+def verdict(fig: Figures, lim: Limits) -> list[str]:
+    """The reasons to FAIL (empty: PASS)."""
+    bad: list[str] = []
+    if not fig.topics:
+        bad.append('no topic could be checked')
+    for t in fig.topics:
+        if t.lost or t.seq_gaps or t.stamp_holes:
+            bad.append(f'{t.topic}: {t.lost} lost of {t.expected}, {t.seq_gaps} sequence '
+                       f'gaps, {t.stamp_holes} stamp holes')
+    for key, value in fig.recorder.items():
+        if value:
+            bad.append(f'recorder {key} = {value}')
+    bad.extend(fig.bag_problems)
+    for node, m in fig.memory.items():
+        if m.samples < 3 or not math.isfinite(m.slope_kb_min):
+            bad.append(f'{node}: too few RSS samples after the warm-up ({m.samples})')
+        elif m.slope_kb_min > lim.mem_slope_kb_min:
+            bad.append(f'{node}: RSS grows {m.slope_kb_min:.0f} kB/min (limit '
+                       f'{lim.mem_slope_kb_min:.0f})')
+    if len(fig.timing) < 2:
+        bad.append(f'{len(fig.timing)} timing windows: need a first and a last')
+    else:
+        first, last = fig.timing[0], fig.timing[-1]
+        for name, a, b, factor, slack in (
+                ('median estimate age', first.age_median_ms, last.age_median_ms,
+                 lim.age_median_factor, lim.age_median_slack_ms),
+                ('p99 estimate age', first.age_p99_ms, last.age_p99_ms,
+                 lim.age_p99_factor, lim.age_p99_slack_ms),
+                ('p99 command interval', first.interval_p99_ms, last.interval_p99_ms,
+                 lim.interval_p99_factor, lim.interval_p99_slack_ms)):
+            if not (math.isfinite(a) and math.isfinite(b)):
+                bad.append(f'{name}: no figure in the first or last window')
+            elif b > factor * a + slack:
+                bad.append(f'{name} drifted: {b:.2f} ms in the last window against '
+                           f'{a:.2f} ms in the first (limit {factor * a + slack:.2f})')
+        allowed = first.overruns + lim.overrun_fraction * last.window_samples
+        if last.overruns > allowed:
+            bad.append(f'rig overruns: {last.overruns} samples skipped in the last window '
+                       f'against {first.overruns} in the first (limit {allowed:.0f})')
+        if any(w.commands == 0 for w in fig.timing):
+            bad.append('a timing window without commands')
+    if not fig.drop_peaks_deg:
+        bad.append('no drop test seen in sim/truth')
+    if fig.info.get('active_commands', 1) <= 0:
+        bad.append('the controller issued no active command: the loop was not closed')
+    return bad
+
+
+# --- counting (pure, on arrays from the bag) --------------------------------------------------
+
+def seq_gaps(seqs: np.ndarray) -> int:
+    """Holes in a publisher's sequence numbers (each missing number counts once)."""
+    if seqs.size == 0:
+        return 0
+    u = np.unique(seqs)
+    return int(u[-1] - u[0] + 1 - u.size)
+
+
+def count_rig_topic(topic: str, stamps: np.ndarray, seqs: np.ndarray,
+                    diag_a: dict[str, Any], diag_b: dict[str, Any],
+                    period_ns: int) -> TopicCount:
+    """A sim_rig topic between two rig diagnostics (by sample stamp).
+
+    ``diag_*``: 'stamp' (the rig time = stamp of its last published sample), 'published' and
+    'overruns' (cumulative). The rig publishes every sample on every topic; each overrun is
+    a sample it skipped (stepped, not published).
+    """
+    sel = (stamps > diag_a['stamp']) & (stamps <= diag_b['stamp'])
+    s = np.sort(stamps[sel])
+    expected = int(diag_b['published'] - diag_a['published'])
+    # The stamps: from the first after diag_a to diag_b's, every period_ns, except skipped.
+    span = np.concatenate(([diag_a['stamp']], s, [diag_b['stamp']])) if s.size else \
+        np.array([diag_a['stamp'], diag_b['stamp']])
+    steps = np.round(np.diff(span) / period_ns).astype(np.int64)
+    missing = int(np.sum(np.maximum(steps - 1, 0)))
+    skipped = int(diag_b['overruns'] - diag_a['overruns'])
+    holes = max(missing - skipped, 0)
+    return TopicCount(topic, 'sim_rig samples_published', expected, int(s.size),
+                      seq_gaps(seqs[sel]), holes)
+
+
+def count_by_publish_time(topic: str, reference: str, publish_ns: np.ndarray,
+                          seqs: np.ndarray, diag_a: dict[str, Any], diag_b: dict[str, Any],
+                          key: str | Sequence[str],
+                          mask: np.ndarray | None = None) -> TopicCount:
+    """Messages published between two diagnostics of their publisher (source timestamps).
+
+    ``key``: the counter(s) in the diagnostics whose difference is the expected count;
+    ``mask``: which messages that counter counts (e.g. estimates from pairs, not predictions).
+    """
+    keys = [key] if isinstance(key, str) else list(key)
+    expected = sum(int(diag_b[k]) - int(diag_a[k]) for k in keys)
+    sel = (publish_ns > diag_a['publish']) & (publish_ns <= diag_b['publish'])
+    counted = sel if mask is None else sel & mask
+    return TopicCount(topic, reference, expected, int(np.sum(counted)), seq_gaps(seqs[sel]))
+
+
+def slope_kb_min(t_s: np.ndarray, rss_kb: np.ndarray) -> float:
+    """Least-squares slope of RSS over time, kB per minute (NaN with < 3 points)."""
+    if t_s.size < 3 or np.ptp(t_s) <= 0:
+        return math.nan
+    return float(np.polyfit(t_s / 60.0, rss_kb, 1)[0])
+
+
+def timing_windows(cmd_stamp: np.ndarray, cmd_pub: np.ndarray, est_stamp: np.ndarray,
+                   est_pub: np.ndarray, t0_ns: int, t1_ns: int, window_s: float,
+                   overruns: list[tuple[int, int]], rate_hz: float) -> list[TimingWindow]:
+    """Estimate age at command time and command interval per window of [t0, t1).
+
+    The age of a command: its stamp (when issued) less the stamp (sample time) of the newest
+    estimate published before it. ``overruns``: (publish ns, cumulative overruns) of the rig.
+    """
+    order = np.argsort(est_pub, kind='stable')
+    est_pub, est_stamp = est_pub[order], est_stamp[order]
+    corder = np.argsort(cmd_stamp, kind='stable')
+    cmd_stamp, cmd_pub = cmd_stamp[corder], cmd_pub[corder]
+    idx = np.searchsorted(est_pub, cmd_pub, side='right') - 1
+    has = idx >= 0
+    age = np.full(cmd_stamp.size, np.nan)
+    age[has] = (cmd_stamp[has] - est_stamp[idx[has]]) / 1e6
+    ov_t = np.array([o[0] for o in overruns], dtype=np.int64)
+    ov_n = np.array([o[1] for o in overruns], dtype=np.int64)
+
+    def overruns_at(t: int) -> int:
+        if ov_t.size == 0:
+            return 0
+        i = int(np.searchsorted(ov_t, t, side='right')) - 1
+        return int(ov_n[max(i, 0)])
+
+    out = []
+    w_ns = int(window_s * NS)
+    n = max(1, int((t1_ns - t0_ns) // w_ns))
+    for k in range(n):
+        a = t0_ns + k * w_ns
+        b = a + w_ns if k < n - 1 else t1_ns
+        sel = (cmd_stamp >= a) & (cmd_stamp < b)
+        ages = age[sel]
+        ages = ages[np.isfinite(ages)]
+        intervals = np.diff(cmd_stamp[sel]) / 1e6
+
+        def pct(v: np.ndarray, q: float) -> float:
+            return float(np.percentile(v, q)) if v.size else math.nan
+        out.append(TimingWindow(
+            (a - t0_ns) / NS, int(np.sum(sel)), pct(ages, 50), pct(ages, 99),
+            pct(intervals, 50), pct(intervals, 99),
+            float(intervals.max()) if intervals.size else math.nan,
+            overruns_at(b) - overruns_at(a), int(round((b - a) / NS * rate_hz))))
+    return out
+
+
+def drop_peaks(stamps: np.ndarray, roll_rad: np.ndarray, flag: np.ndarray) -> list[float]:
+    """Peak |roll| (deg) of each drop: from the flag's rise to its fall (or the end)."""
+    order = np.argsort(stamps, kind='stable')
+    roll_rad, on = roll_rad[order], flag[order] > 0.5
+    rises = np.flatnonzero(on[1:] & ~on[:-1]) + 1
+    peaks = []
+    for r in rises:
+        falls = np.flatnonzero(~on[r:])
+        end = r + int(falls[0]) if falls.size else on.size
+        if end - r >= 100:            # at least 0.5 s of the drop recorded
+            peaks.append(math.degrees(float(np.max(np.abs(roll_rad[r:end])))))
+    return peaks
+
+
+# --- reading the bag --------------------------------------------------------------------------
+
+def header_stamp_ns(data: bytes) -> int:
+    """The std_msgs/Header stamp at the start of a CDR message (no decoder needed)."""
+    endian = '<' if data[1] & 1 else '>'
+    sec, nsec = struct.unpack_from(endian + 'iI', data, 4)
+    return sec * NS + nsec
+
+
+@dataclass
+class TopicArrays:
+    """What the counting needs of one topic, as arrays."""
+
+    stamp: np.ndarray
+    publish: np.ndarray
+    seq: np.ndarray
+
+    @staticmethod
+    def of(messages: list[Any], stamped: bool = True) -> TopicArrays:
+        return TopicArrays(
+            np.array([header_stamp_ns(m.data) for m in messages] if stamped else
+                     [0] * len(messages), dtype=np.int64),
+            np.array([m.publish_time_ns for m in messages], dtype=np.int64),
+            np.array([m.sequence for m in messages], dtype=np.int64))
+
+
+def read_diagnostics(bag_path: Path) -> tuple[dict[str, list[dict[str, Any]]], Any]:
+    """Every node's recorded /diagnostics, per node: values plus stamp, publish, seq."""
+    from his_control.recording.bag_reader import read_bag
+    bag = read_bag(bag_path, topics=[DIAGNOSTICS])
+    by_status = {v: k for k, v in STATUS.items()}
+    out: dict[str, list[dict[str, Any]]] = {n: [] for n in NODES}
+    for m in bag.on(DIAGNOSTICS):
+        arr = bag.decode(m)
+        stamp = arr.header.stamp.sec * NS + arr.header.stamp.nanosec
+        for st in arr.status:
+            node = by_status.get(st.name)
+            if node is None:
+                continue
+            d: dict[str, Any] = {kv.key: kv.value for kv in st.values}
+            d.update(stamp=stamp, publish=m.publish_time_ns, seq=m.sequence,
+                     level=int.from_bytes(st.level, 'little') if isinstance(st.level, bytes)
+                     else int(st.level), message=st.message)
+            out[node].append(d)
+    return out, bag
+
+
+def window_diags(diags: list[dict[str, Any]], t0_ns: int,
+                 t1_ns: int) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The first diagnostics published after t0 and the last before t1 (None if not two)."""
+    inside = [d for d in diags if t0_ns <= d['publish'] <= t1_ns]
+    if len(inside) < 2:
+        return None
+    return inside[0], inside[-1]
+
+
+def _int_fields(d: dict[str, Any], keys: Sequence[str]) -> dict[str, Any]:
+    return {**d, **{k: int(d[k]) for k in keys}}
+
+
+def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
+                rate_hz: float) -> tuple[list[TopicCount], list[str], list[TimingWindow],
+                                         list[float], dict[str, Any]]:
+    """Counts, problems, timing windows, drop peaks and loop figures from the bag."""
+    from his_control.recording.bag_reader import read_bag
+    problems: list[str] = []
+    info: dict[str, Any] = {}
+    diags, dbag = read_diagnostics(bag_path)
+    problems += [f'bag damage: {d}' for d in dbag.damage]
+    if not dbag.ok:
+        problems.append('the bag is not complete (a file without its footer)')
+    info['messages_read'] = len(dbag.messages)
+    info['bag_topics'] = sorted(
+        e['topic_metadata']['name']
+        for e in (dbag.metadata or {}).get('topics_with_message_count') or [])
+    counts: list[TopicCount] = []
+    windows = {n: window_diags(diags[n], t0_ns, t1_ns) for n in NODES}
+    for n, w in windows.items():
+        if w is None:
+            problems.append(f'{n}: fewer than two of its /diagnostics in the bag during the run')
+    period_ns = int(round(NS / rate_hz))
+
+    # /diagnostics: many publishers; one node's sequence numbers are its publisher's.
+    for n in NODES:
+        w = windows[n]
+        if w is None:
+            continue
+        seqs = np.array([d['seq'] for d in diags[n] if w[0]['publish'] <= d['publish']
+                         <= w[1]['publish']], dtype=np.int64)
+        expected = int(seqs.max() - seqs.min() + 1) if seqs.size else 0
+        counts.append(TopicCount(f'{DIAGNOSTICS} ({n})', 'its sequence numbers', expected,
+                                 int(np.unique(seqs).size), seq_gaps(seqs)))
+
+    # sim_rig's topics, by sample stamp.
+    rig = windows['sim_rig']
+    truth_stamps = all_truth = np.zeros(0, dtype=np.int64)
+    peaks: list[float] = []
+    if rig is not None:
+        ra, rb = (_int_fields(d, ('samples_published', 'overruns')) for d in rig)
+        for d in (ra, rb):
+            d['published'] = d['samples_published']
+        bag = read_bag(bag_path, topics=RIG_TOPICS)
+        info['messages_read'] += len(bag.messages)
+        for topic in RIG_TOPICS:
+            arrays = TopicArrays.of(bag.on(topic))
+            counts.append(count_rig_topic(topic, arrays.stamp, arrays.seq, ra, rb, period_ns))
+            counts[-1].bag_seq_gaps = seq_gaps(arrays.seq)
+            if topic == 'sim/truth':
+                sel = (arrays.stamp > ra['stamp']) & (arrays.stamp <= rb['stamp'])
+                truth_stamps = np.sort(arrays.stamp[sel])
+                all_truth = np.sort(arrays.stamp)
+                decoded = [bag.decode(m) for m in bag.on(topic)]
+                peaks = drop_peaks(arrays.stamp, np.array([d.position[0] for d in decoded]),
+                                   np.array([d.position[6] for d in decoded]))
+        info['rig'] = {'real_time_factor': rb.get('real_time_factor', 'n/a'),
+                       'overruns': rb['overruns'], 'samples_published': rb['published'],
+                       'lockstep_misses': rb.get('lockstep_misses', 'n/a'),
+                       'commands_rejected': rb.get('commands_rejected', 'n/a'),
+                       'command_timed_out': rb.get('command_timed_out', 'n/a')}
+        info['overruns'] = [(d['publish'], int(d['overruns'])) for d in diags['sim_rig']]
+        del bag
+
+    bag = read_bag(bag_path, topics=[*DISPLACEMENT.values(), *ESTIMATOR_TOPICS, COMMAND])
+    info['messages_read'] += len(bag.messages)
+    arrays = {t: TopicArrays.of(bag.on(t), stamped=t != 'roll/estimate/covariance')
+              for t in [*DISPLACEMENT.values(), *ESTIMATOR_TOPICS, COMMAND]}
+    del bag
+    loop: dict[str, Any] = {}
+    for side, topic in DISPLACEMENT.items():
+        w = windows[f'lvdt_{side}']
+        if w is None:
+            continue
+        a, b = (_int_fields(d, ('samples_published', 'samples_received')) for d in w)
+        counts.append(count_by_publish_time(topic, f'lvdt_{side} samples_published',
+                                            arrays[topic].publish, arrays[topic].seq, a, b,
+                                            'samples_published'))
+        if truth_stamps.size:
+            # Loop (not recorder) figure: rig samples in the window its driver never published.
+            got = np.isin(truth_stamps, arrays[topic].stamp)
+            sel = (truth_stamps > a['stamp']) & (truth_stamps <= b['stamp'])
+            loop[f'lvdt_{side}: rig samples not published'] = int(np.sum(sel & ~got))
+    est = windows['roll_estimator']
+    estimate = arrays['roll/estimate']
+    # An estimate from a pair carries a rig sample's stamp, on the rig's 5 ms grid (whether
+    # or not that sample reached the bag); a prediction's stamp is off it.
+    from_pair = (estimate.stamp - all_truth[0]) % period_ns == 0 if all_truth.size else \
+        np.ones(estimate.stamp.size, dtype=bool)
+    if est is not None:
+        a, b = (_int_fields(d, ('samples_paired', 'samples_refused', 'unmatched_dropped'))
+                for d in est)
+        for topic in ESTIMATOR_TOPICS:
+            arr = arrays[topic]
+            if topic == 'roll/estimate':
+                counts.append(count_by_publish_time(topic, 'roll_estimator samples_paired',
+                                                    arr.publish, arr.seq, a, b,
+                                                    'samples_paired', from_pair))
+            elif topic == 'roll/measured':
+                counts.append(count_by_publish_time(topic, 'roll_estimator samples_paired',
+                                                    arr.publish, arr.seq, a, b,
+                                                    'samples_paired'))
+            else:
+                # One covariance per estimate (pairs and predictions): the bag's estimates.
+                sel = (estimate.publish > a['publish']) & (estimate.publish <= b['publish'])
+                t = count_by_publish_time(topic, 'roll/estimate in the bag', arr.publish,
+                                          arr.seq, a, b, 'samples_paired')
+                t.expected = int(np.sum(sel))
+                counts.append(t)
+        sel = (estimate.publish > a['publish']) & (estimate.publish <= b['publish'])
+        loop['roll_estimator: predictions (no measurement)'] = int(np.sum(sel & ~from_pair))
+        loop['roll_estimator: samples refused'] = b['samples_refused'] - a['samples_refused']
+        loop['roll_estimator: unmatched samples dropped'] = \
+            b['unmatched_dropped'] - a['unmatched_dropped']
+        if truth_stamps.size:
+            sel_t = (truth_stamps > a['stamp']) & (truth_stamps <= b['stamp'])
+            loop['roll_estimator: rig samples without a pair'] = int(np.sum(
+                sel_t & ~np.isin(truth_stamps, estimate.stamp)))
+    ctrl = windows['lqr_controller']
+    cmd = arrays[COMMAND]
+    if ctrl is not None:
+        a, b = (_int_fields(d, COMMAND_STATUSES) for d in ctrl)
+        counts.append(count_by_publish_time(COMMAND, 'lqr_controller command counts',
+                                            cmd.publish, cmd.seq, a, b, COMMAND_STATUSES))
+        loop['lqr_controller: stale (watchdog) commands'] = b['stale'] - a['stale']
+        info['active_commands'] = b['active'] - a['active']
+        loop['lqr_controller: active commands'] = info['active_commands']
+        loop['lqr_controller: not active (passive/invalid/no_actuator)'] = sum(
+            b[k] - a[k] for k in ('passive', 'invalid', 'no_actuator'))
+        answered = sum(b[k] - a[k] for k in COMMAND_STATUSES if k != 'stale')
+        sel = (estimate.publish > a['publish']) & (estimate.publish <= b['publish'])
+        loop['lqr_controller: estimates unanswered (+-2 at the window edges)'] = \
+            int(np.sum(sel)) - answered
+        loop['lqr_controller: max estimate age it reported (ms)'] = max(
+            (float(d['estimate_age_max_ms']) for d in diags['lqr_controller']
+             if 'estimate_age_max_ms' in d and t0_ns <= d['publish'] <= t1_ns),
+            default=math.nan)
+    for t in counts:
+        if t.topic in arrays:
+            t.bag_seq_gaps = seq_gaps(arrays[t.topic].seq)
+    info['loop'] = loop
+    rec = windows['mcap_recorder']
+    if rec is not None:
+        info['recorder_last'] = diags['mcap_recorder'][-1]
+    timing = timing_windows(cmd.stamp, cmd.publish, estimate.stamp, estimate.publish, t0_ns,
+                            t1_ns, window_s, info.get('overruns', []), rate_hz)
+    return counts, problems, timing, peaks, info
+
+
+# --- running the graph ------------------------------------------------------------------------
+
+class Probe:
+    """The script's node: the rig's services and the latest /diagnostics of every node."""
+
+    def __init__(self, ctx: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from std_srvs.srv import Trigger
+        self.trigger_type = Trigger
+        self.node = Node('soak_probe', context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
+        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
+        self.latest: dict[str, dict[str, str]] = {}
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
+                                      QoSProfile(depth=100,
+                                                 reliability=ReliabilityPolicy.RELIABLE))
+        self.pending: list[tuple[str, Any]] = []
+        self.answers: list[str] = []
+
+    def _on_diag(self, msg: Any) -> None:
+        for st in msg.status:
+            self.latest[st.name] = {kv.key: kv.value for kv in st.values}
+            self.latest[st.name]['message'] = st.message
+
+    def value(self, node: str, key: str) -> str | None:
+        return self.latest.get(STATUS[node], {}).get(key)
+
+    def call(self, what: str, client: Any) -> None:
+        """Call a Trigger service without waiting; its answer is checked in spin()."""
+        self.pending.append((what, client.call_async(self.trigger_type.Request())))
+
+    def spin(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while True:
+            self.executor.spin_once(timeout_sec=max(0.0, min(0.05,
+                                                             deadline - time.monotonic())))
+            for what, fut in list(self.pending):
+                if fut.done():
+                    self.pending.remove((what, fut))
+                    res = fut.result()
+                    if not res.success:
+                        raise RuntimeError(f'{what} refused: {res.message}')
+                    self.answers.append(res.message)
+            if time.monotonic() >= deadline:
+                return
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown()
+
+
+def start_loop(graph: Any, bag: Path) -> dict[str, Any]:
+    """The loop's five nodes and the recorder, as separate processes."""
+    from his_control.resources import config_path
+    procs = {}
+    procs['sim_rig'] = graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')])
+    for side in ('left', 'right'):
+        procs[f'lvdt_{side}'] = graph.start(
+            'lvdt_driver', name=f'lvdt_{side}', params_files=[config_path('lvdt_driver.yaml')],
+            params={'side': side})
+    procs['roll_estimator'] = graph.start('roll_estimator',
+                                          params_files=[config_path('roll_estimator.yaml')])
+    procs['lqr_controller'] = graph.start(
+        'lqr_controller', params_files=[config_path('lqr_controller.yaml')],
+        params={'autostart': True, 'mode': 'active', 'design.preset': 'moderate'})
+    procs['mcap_recorder'] = graph.start('mcap_recorder', params={
+        'topics': ','.join(LOOP_TOPICS), 'output': str(bag),
+        'description': 'bench/soak.py: the closed loop at its default rate'})
+    return procs
+
+
+def wait_ready(probe: Probe, graph: Any, timeout_s: float) -> None:
+    """Until the rig answers, the estimate tracks, the controller is active, all recorded."""
+    deadline = time.monotonic() + timeout_s
+
+    def ready() -> tuple[bool, str]:
+        if not (probe.drop.service_is_ready() and probe.reset.service_is_ready()):
+            return False, 'sim_rig services'
+        if probe.value('roll_estimator', 'status') != 'tracking':
+            return False, 'roll_estimator tracking'
+        if probe.value('lqr_controller', 'lifecycle_active') != 'True' or \
+                probe.value('lqr_controller', 'mode') != 'active':
+            return False, 'lqr_controller active'
+        if probe.value('mcap_recorder', 'topics') != str(len(LOOP_TOPICS)):
+            return False, f'mcap_recorder subscribed to all {len(LOOP_TOPICS)} topics'
+        return True, ''
+    while True:
+        ok, what = ready()
+        if ok:
+            return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'timed out after {timeout_s:.0f} s waiting for {what}')
+        graph.check_alive()
+        probe.spin(0.1)
+
+
+def run(args: argparse.Namespace, work: Path) -> Figures:
+    """Run the loop, sample the processes, stop, read the bag: the figures."""
+    import rclpy
+    from rclpy.context import Context
+    from his_control.domains import claim_domain
+    from his_control.ros.graph import Graph
+
+    bag_path = work / 'bag'
+    claim = claim_domain()
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=claim.domain_id)
+    probe = None
+    rss: dict[str, list[tuple[float, float]]] = {n: [] for n in NODES}
+    try:
+        with Graph(claim.domain_id, work / 'logs') as graph:
+            procs = start_loop(graph, bag_path)
+            probe = Probe(ctx)
+            wait_ready(probe, graph, 90.0)
+            probe.spin(1.0)                     # the recorder's late matches settle
+            pids = {n: p.popen.pid for n, p in procs.items()}
+            cpu0 = {n: cpu_seconds(pid) for n, pid in pids.items()}
+            t0_ns = time.time_ns()
+            start = time.monotonic()
+            duration = args.seconds
+            next_sample = start
+            next_drop, resetting = start + 2.0, False
+            drops = 0
+            while True:
+                now = time.monotonic()
+                if now >= start + duration:
+                    break
+                if now >= next_sample:
+                    for n, pid in pids.items():
+                        rss[n].append((now - start, rss_bytes(pid) / 1024))
+                    next_sample += args.sample_s
+                if now >= next_drop and now < start + duration - 1.0:
+                    if resetting:
+                        probe.call('sim_rig/reset', probe.reset)
+                    else:
+                        probe.call('sim_rig/drop_test', probe.drop)
+                        drops += 1
+                    resetting = not resetting
+                    next_drop += args.drop_period / 2
+                graph.check_alive()
+                probe.spin(min(0.05, max(0.0, min(next_sample, next_drop) - time.monotonic())))
+            t1_ns = time.time_ns()
+            for n, pid in pids.items():
+                rss[n].append((time.monotonic() - start, rss_bytes(pid) / 1024))
+            cpu = {n: cpu_seconds(pid) - cpu0[n] for n, pid in pids.items()}
+            elapsed = time.monotonic() - start
+            probe.spin(0.3)
+            # The loop first, then the recorder: everything sent reaches the bag first.
+            for n in ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
+                      'lqr_controller'):
+                graph.stop_node(procs[n])
+            time.sleep(1.0)
+            graph.stop_node(procs['mcap_recorder'])
+            rec_log = procs['mcap_recorder'].log_path.read_text(errors='replace')
+    finally:
+        if probe is not None:
+            probe.close()
+        rclpy.try_shutdown(context=ctx)
+        claim.release()
+
+    counts, problems, timing, peaks, info = analyse_bag(bag_path, t0_ns, t1_ns,
+                                                        args.window_s, args.rate_hz)
+    closed = re.findall(r'closed .*: (\d+) messages on (\d+) topics, (\d+) lost$', rec_log,
+                        re.MULTILINE)
+    recorder: dict[str, int] = {}
+    if not closed:
+        problems.append('the recorder did not report a clean close in its log')
+    else:
+        written, _topics, lost = (int(v) for v in closed[-1])
+        recorder['lost (its sequence gaps, at close)'] = lost
+        info['messages_written'] = written
+        if written != info.get('messages_read'):
+            problems.append(f'the recorder wrote {written} messages, the bag reads '
+                            f'{info.get("messages_read")}')
+    last = info.get('recorder_last', {})
+    for key in ('lost_sequence_gaps', 'write_errors', 'dropped_before_clock'):
+        recorder[key] = int(last.get(key, 0))
+    info['recorder_lost_by_topic'] = last.get('lost_by_topic', 'n/a')
+    skipped = last.get('skipped_topics', 'none')
+    if skipped != 'none':
+        problems.append(f'recorder skipped topics: {skipped}')
+    missing = [t for t in LOOP_TOPICS if '/' + t.lstrip('/') not in info.get('bag_topics', [])]
+    if missing:
+        problems.append(f'topics not in the bag: {", ".join(missing)}')
+    info['bag_mb'] = sum(f.stat().st_size for f in bag_path.iterdir()) / 1e6
+    info['elapsed_s'] = elapsed
+    info['drops'] = drops
+    info['rss_trace'] = {}
+    for n, samples in rss.items():
+        marks = np.arange(0.0, elapsed + 1e-9, args.window_s)
+        info['rss_trace'][n] = [next((kb for t, kb in samples if t >= m), samples[-1][1])
+                                for m in marks] + [samples[-1][1]]
+    memory = {}
+    for n, samples in rss.items():
+        t = np.array([s[0] for s in samples])
+        kb = np.array([s[1] for s in samples])
+        after = t >= args.warmup_s
+        memory[n] = MemTrend(float(kb[0]) if kb.size else math.nan,
+                             float(kb[-1]) if kb.size else math.nan,
+                             slope_kb_min(t[after], kb[after]), int(np.sum(after)))
+    return Figures(counts, recorder, problems, memory, timing, peaks, cpu, info)
+
+
+# --- the report -------------------------------------------------------------------------------
+
+def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
+    """Print the tables and the verdict; the reasons to FAIL."""
+    info = fig.info
+    mode = ' (--quick: a short run, thresholds adapted)' if args.quick else ''
+    print(f'soak{mode}: sim_rig real time {args.rate_hz:g} Hz, lvdt_left, lvdt_right, '
+          'roll_estimator, lqr_controller (active, moderate), mcap_recorder on '
+          f'{len(LOOP_TOPICS)} topics; {info.get("elapsed_s", 0) / 60:.2f} min, '
+          f'{info.get("drops", 0)} drop tests every {args.drop_period:g} s, '
+          f'{os.cpu_count()} cores')
+    print()
+    print('messages: the bag against what each publisher says it sent (between two of its '
+          '/diagnostics)')
+    print('| topic | expected | from | in bag | lost | sequence gaps | stamp holes | '
+          'gaps, whole bag |')
+    print('|---|---|---|---|---|---|---|---|')
+    for t in fig.topics:
+        print(f'| {t.topic} | {t.expected} | {t.reference} | {t.recorded} | {t.lost} | '
+              f'{t.seq_gaps} | {t.stamp_holes} | {t.bag_seq_gaps} |')
+    total_lost = sum(max(t.lost, 0) + t.seq_gaps + t.stamp_holes for t in fig.topics)
+    print(f'| **all** | {sum(t.expected for t in fig.topics)} | | '
+          f'{sum(t.recorded for t in fig.topics)} | {total_lost} | | | '
+          f'{sum(t.bag_seq_gaps for t in fig.topics)} |')
+    print()
+    rec = ', '.join(f'{k} {v}' for k, v in fig.recorder.items())
+    print(f'recorder (its own counters): {rec}; lost by topic: '
+          f'{info.get("recorder_lost_by_topic", "n/a")}; {info.get("messages_written", "?")} '
+          f'messages written, bag {info.get("bag_mb", 0):.1f} MB')
+    rig = info.get('rig', {})
+    print(f'rig: real_time_factor {rig.get("real_time_factor", "n/a")}, overruns (samples '
+          f'skipped) {rig.get("overruns", "n/a")} of {rig.get("samples_published", "n/a")} '
+          f'published, commands rejected {rig.get("commands_rejected", "n/a")}')
+    print()
+    print('loop (not recorder) figures, in the same windows:')
+    print('| what | value |')
+    print('|---|---|')
+    for k, v in info.get('loop', {}).items():
+        print(f'| {k} | {v:.2f} |' if isinstance(v, float) else f'| {k} | {v} |')
+    print(f'| messages written (recorder) / read back | {info.get("messages_written", "?")} / '
+          f'{info.get("messages_read", "?")} |')
+    peaks = fig.drop_peaks_deg
+    if peaks:
+        print(f'| drop peaks, first / last / max (deg; passive {PASSIVE_PEAK_DEG}) | '
+              f'{peaks[0]:.2f} / {peaks[-1]:.2f} / {max(peaks):.2f} ({len(peaks)} drops) |')
+    print()
+    print(f'timing per {args.window_s:g} s window: estimate age at command time, command '
+          'interval (ms)')
+    print('| window (s) | commands | age median | age p99 | interval median | interval p99 '
+          '| interval max | rig overruns |')
+    print('|---|---|---|---|---|---|---|---|')
+    for w in fig.timing:
+        print(f'| {w.start_s:.0f} | {w.commands} | {w.age_median_ms:.2f} | '
+              f'{w.age_p99_ms:.2f} | {w.interval_median_ms:.2f} | {w.interval_p99_ms:.2f} | '
+              f'{w.interval_max_ms:.1f} | {w.overruns} |')
+    print()
+    print(f'processes (RSS slope after {args.warmup_s:g} s of warm-up, CPU over the run)')
+    print('| node | RSS start (MB) | RSS end (MB) | slope (kB/min) | CPU (s) | '
+          f'CPU (% of a core) | RSS every {args.window_s:g} s (MB) |')
+    print('|---|---|---|---|---|---|---|')
+    for n, m in fig.memory.items():
+        cpu = fig.cpu_s.get(n, math.nan)
+        trace = ' '.join(f'{kb / 1024:.1f}' for kb in info.get('rss_trace', {}).get(n, []))
+        print(f'| {n} | {m.start_kb / 1024:.1f} | {m.end_kb / 1024:.1f} | '
+              f'{m.slope_kb_min:.0f} | {cpu:.1f} | '
+              f'{100 * cpu / max(info.get("elapsed_s", 1.0), 1e-9):.0f} % | {trace} |')
+    print()
+    print(f'thresholds: no message lost; RSS slope <= {lim.mem_slope_kb_min:.0f} kB/min; last '
+          f'window median age <= {lim.age_median_factor:g} x first + '
+          f'{lim.age_median_slack_ms:g} ms, p99 age and p99 interval <= '
+          f'{lim.age_p99_factor:g} x first + {lim.age_p99_slack_ms:g} ms; overruns in the '
+          f'last window <= first + {100 * lim.overrun_fraction:g} % of its samples; drops '
+          'seen and active commands issued')
+    bad = verdict(fig, lim)
+    print('verdict: PASS' if not bad else 'verdict: FAIL: ' + '; '.join(bad))
+    return bad
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the soak; 0 on PASS, 1 on FAIL."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--quick', action='store_true',
+                        help='about 25 s of loop (5 s windows, 8 s warm-up, drops every 8 s)')
+    parser.add_argument('--minutes', type=float, default=10.0, help='length of the soak')
+    parser.add_argument('--drop-period', type=float, default=20.0,
+                        help='a drop test this often (s); the rig is reset half-way')
+    parser.add_argument('--sample-s', type=float, default=5.0, help='RSS sampling period (s)')
+    parser.add_argument('--keep', type=Path, default=None,
+                        help='keep the bag and the node logs in this folder (new)')
+    args = parser.parse_args(argv)
+    if not (args.minutes > 0 and math.isfinite(args.minutes)):
+        parser.error('--minutes must be positive')
+    args.rate_hz = 200.0               # config/sim_rig.yaml publish_rate_hz (not overridden)
+    if args.quick:
+        args.seconds, args.window_s, args.warmup_s = 25.0, 5.0, 8.0
+        args.drop_period, args.sample_s = 8.0, 1.0
+        lim = QUICK_LIMITS
+    else:
+        args.seconds = 60.0 * args.minutes
+        args.window_s = 60.0 if args.seconds >= 180 else args.seconds / 3
+        args.warmup_s = min(60.0, args.seconds / 4)
+        lim = Limits()
+    try:
+        if args.keep is not None:
+            args.keep.mkdir(parents=True, exist_ok=False)
+            fig = run(args, args.keep)
+        else:
+            with tempfile.TemporaryDirectory(prefix='soak_') as work:
+                fig = run(args, Path(work))
+    except (RuntimeError, FileNotFoundError) as exc:
+        # A node died or never got ready: that is a FAIL of the soak too.
+        print(f'verdict: FAIL: {exc}', flush=True)
+        return 1
+    sys.stdout.flush()
+    bad = report(fig, args, lim)
+    return 1 if bad else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1049 @@
+"""Fault injection on the simulated rig, the whole loop as separate node processes.
+
+One graph for the module: ``sim_rig`` (real time, 200 Hz), ``lvdt_left``, ``lvdt_right``,
+``roll_estimator`` and ``lqr_controller`` (mode active, autostart), plus an ``mcap_recorder``
+per test recording into the test's ``tmp_path``. A probe node in this process hears what the
+rig does (``sim/truth``: the 'his_motor' effort is the motor speed command the rig applies,
+its velocity the motor speed) and what the nodes say on ``/diagnostics``; each test also reads
+its bag back. The faults:
+
+1. an LVDT reading NaN, infinity, out of stroke, stuck, spiking, or dropping out (sim_rig's
+   live ``fault_<side>.mode``);
+2. left/right samples with skewed or out-of-order stamps (relayed through this process);
+3. the estimator, then the controller, killed with SIGKILL;
+4. an FVI sweep beyond its roll limit;
+5. the recorder killed with SIGKILL.
+
+Every test prints its measured figure (``pytest -s`` shows them). The tests share the graph
+and leave it running the loop as they found it (a killed node is started again).
+"""
+from __future__ import annotations
+
+import bisect
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import pytest
+from conftest import spin_until
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from his_control.core.params import load_node_yaml  # noqa: E402
+from his_control.domains import claim_domain  # noqa: E402
+from his_control.recording.bag_reader import Bag, read_bag, recover_bag  # noqa: E402
+from his_control.resources import config_path  # noqa: E402
+from his_control.ros.graph import Graph, NodeProcess  # noqa: E402
+from his_control.ros.msgs import SENSOR_QOS, stamp_to_ns  # noqa: E402
+
+NS = 1_000_000_000
+MS = 1_000_000
+RIG = load_node_yaml(config_path('sim_rig.yaml'), 'sim_rig')
+LVDT = load_node_yaml(config_path('lvdt_driver.yaml'), 'lvdt_left')
+EST = load_node_yaml(config_path('roll_estimator.yaml'), 'roll_estimator')
+CTRL = load_node_yaml(config_path('lqr_controller.yaml'), 'lqr_controller')
+#: The rig's sample period (s): sim/truth, lvdt/*/raw.
+PERIOD_S = 1.0 / RIG['publish_rate_hz']
+#: lqr_controller's watchdog timer period (his_control/ros/lqr_controller.py).
+WATCHDOG_PERIOD_S = 0.02
+#: Consecutive rig samples at exactly zero command that count as "the motor stopped".
+HOLD = 20
+DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
+TOPICS_VALUES = ('lvdt/left/displacement', 'lvdt/right/displacement', 'roll/estimate',
+                 'roll/measured', 'actuator/speed_cmd')
+
+
+def _finite(msg: Any) -> bool:
+    if isinstance(msg, JointState):
+        values = [*msg.position, *msg.velocity, *msg.effort]
+    elif isinstance(msg, Vector3Stamped):
+        values = [msg.vector.x, msg.vector.y, msg.vector.z]
+    else:
+        values = [msg.point.x, msg.point.y, msg.point.z]
+    return all(math.isfinite(v) for v in values)
+
+
+@dataclass
+class Diag:
+    """One diagnostic status as heard: receipt (monotonic s), level, message, values."""
+
+    rx: float
+    name: str
+    level: int
+    message: str
+    values: dict[str, str]
+
+
+@dataclass
+class Relay:
+    """Forwards the rig's raw LVDT samples to the drivers, skewing or reordering stamps."""
+
+    skew_ns: dict[str, int] = field(default_factory=lambda: {'left': 0, 'right': 0})
+    reorder_every: dict[str, int] = field(default_factory=lambda: {'left': 0, 'right': 0})
+    count: dict[str, int] = field(default_factory=lambda: {'left': 0, 'right': 0})
+    held: dict[str, Vector3Stamped | None] = field(
+        default_factory=lambda: {'left': None, 'right': None})
+    reordered: dict[str, int] = field(default_factory=lambda: {'left': 0, 'right': 0})
+    skewed: list[int] = field(default_factory=list)   # rig stamps relayed skewed (right)
+
+
+class Probe:
+    """The test's node: hears the rig, the loop and /diagnostics; services and parameters."""
+
+    def __init__(self, ctx: Any, executor: Any) -> None:
+        self.node = rclpy.create_node('fault_probe', context=ctx)
+        executor.add_node(self.node)
+        self.nonfinite: list[str] = []
+        # sim/truth rows: stamp, command (rad/s), motor speed (rad/s), roll (rad),
+        # applied disturbance (N*m), true z left, true z right (m)
+        self.truth: list[tuple[int, float, float, float, float, float, float]] = []
+        self.cmds: list[tuple[int, float, float]] = []        # stamp, rad/s, rx
+        self.estimate: list[tuple[int, float, bool, float]] = []   # stamp, roll, valid, rx
+        self.measured: list[int] = []                          # roll/measured stamps
+        self.disp: dict[str, list[tuple[int, float]]] = {'left': [], 'right': []}
+        self.moment: list[tuple[int, float]] = []
+        self.diags: list[Diag] = []
+        self.progress: list[Diag] = []
+        self._truth_index: list[int] | None = None
+        self.truth_rx = 0.0
+        sub = self.node.create_subscription
+        sub(JointState, 'sim/truth', self._on_truth, DEEP)
+        sub(JointState, 'actuator/speed_cmd', self._on_cmd, DEEP)
+        sub(JointState, 'roll/estimate', self._on_estimate, DEEP)
+        sub(Vector3Stamped, 'roll/measured', self._on_measured, DEEP)
+        for side in ('left', 'right'):
+            sub(PointStamped, f'lvdt/{side}/displacement',
+                lambda m, side=side: self._on_disp(side, m), SENSOR_QOS)
+        sub(WrenchStamped, 'disturbance/roll_moment',
+            lambda m: self.moment.append((stamp_to_ns(m.header.stamp), m.wrench.torque.x)),
+            DEEP)
+        sub(DiagnosticArray, '/diagnostics', self._on_diag, DEEP)
+        sub(DiagnosticStatus, 'fvi/progress',
+            lambda s: self.progress.append(_diag(s)), DEEP)
+        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
+        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
+        self.rig_params = AsyncParameterClient(self.node, 'sim_rig')
+        self.relay: Relay | None = None
+        self._relay_io: list[Any] = []
+
+    # --- callbacks ------------------------------------------------------------------------
+    def _check(self, topic: str, msg: Any) -> None:
+        if not _finite(msg):
+            self.nonfinite.append(topic)
+
+    def _on_truth(self, msg: JointState) -> None:
+        if self._truth_index is None:
+            names = list(msg.name)
+            self._truth_index = [names.index(n) for n in
+                                 ('his_motor', 'roll', 'roll_actuator', 'lvdt_left',
+                                  'lvdt_right')]
+        m, r, d, zl, zr = self._truth_index
+        self.truth_rx = time.monotonic()
+        self.truth.append((stamp_to_ns(msg.header.stamp), msg.effort[m], msg.velocity[m],
+                           msg.position[r], msg.effort[d], msg.position[zl], msg.position[zr]))
+
+    def _on_cmd(self, msg: JointState) -> None:
+        self._check('actuator/speed_cmd', msg)
+        self.cmds.append((stamp_to_ns(msg.header.stamp),
+                          msg.velocity[list(msg.name).index('his_motor')], time.monotonic()))
+
+    def _on_estimate(self, msg: JointState) -> None:
+        self._check('roll/estimate', msg)
+        valid = msg.position[list(msg.name).index('estimate_valid')] > 0.5
+        self.estimate.append((stamp_to_ns(msg.header.stamp), msg.position[0], valid,
+                              time.monotonic()))
+
+    def _on_measured(self, msg: Vector3Stamped) -> None:
+        self._check('roll/measured', msg)
+        self.measured.append(stamp_to_ns(msg.header.stamp))
+
+    def _on_disp(self, side: str, msg: PointStamped) -> None:
+        self._check(f'lvdt/{side}/displacement', msg)
+        self.disp[side].append((stamp_to_ns(msg.header.stamp), msg.point.z))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        self.diags.extend(_diag(s) for s in msg.status)
+
+    # --- the relay (case 2) ---------------------------------------------------------------
+    def start_relay(self) -> Relay:
+        """Forward lvdt/<side>/raw to inject/<side>/raw (the drivers' remapped input)."""
+        self.relay = Relay()
+        for side in ('left', 'right'):
+            pub = self.node.create_publisher(Vector3Stamped, f'inject/{side}/raw', SENSOR_QOS)
+            sub = self.node.create_subscription(
+                Vector3Stamped, f'lvdt/{side}/raw',
+                lambda m, side=side, pub=pub: self._relay(side, pub, m), SENSOR_QOS)
+            self._relay_io += [pub, sub]
+        return self.relay
+
+    def stop_relay(self) -> None:
+        for io in self._relay_io:
+            if hasattr(io, 'publish'):
+                self.node.destroy_publisher(io)
+            else:
+                self.node.destroy_subscription(io)
+        self._relay_io = []
+        self.relay = None
+
+    def _relay(self, side: str, pub: Any, msg: Vector3Stamped) -> None:
+        relay = self.relay
+        if relay is None:
+            return
+        skew = relay.skew_ns[side]
+        if skew:
+            if side == 'right':
+                relay.skewed.append(stamp_to_ns(msg.header.stamp))
+            t = stamp_to_ns(msg.header.stamp) + skew
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t, NS)
+        relay.count[side] += 1
+        held = relay.held[side]
+        every = relay.reorder_every[side]
+        if held is not None:
+            pub.publish(msg)            # the newer one first ...
+            pub.publish(held)           # ... then the one held back: out of order
+            relay.held[side] = None
+            relay.reordered[side] += 1
+        elif every and relay.count[side] % every == 0:
+            relay.held[side] = msg
+        else:
+            pub.publish(msg)
+
+    # --- views ----------------------------------------------------------------------------
+    def truth_array(self, since_ns: int = 0) -> np.ndarray:
+        rows = self.truth[bisect.bisect_left(self.truth, (since_ns,)):]
+        return np.array(rows, dtype=float).reshape(-1, 7)
+
+    def diags_of(self, name: str, since: float = 0.0) -> list[Diag]:
+        return [d for d in self.diags if d.name == name and d.rx >= since]
+
+    def latest(self, name: str) -> Diag | None:
+        found = self.diags_of(name)
+        return found[-1] if found else None
+
+
+def _diag(status: DiagnosticStatus) -> Diag:
+    return Diag(time.monotonic(), status.name, int.from_bytes(status.level, 'little'),
+                status.message, {kv.key: kv.value for kv in status.values})
+
+
+def zero_run_start(truth: np.ndarray, t_end_ns: int) -> int | None:
+    """Stamp where the run of exactly-zero applied motor commands that lasts to ``t_end_ns``
+    began, or None when the rig applied a command at ``t_end_ns``."""
+    rows = truth[truth[:, 0] <= t_end_ns]
+    if rows.shape[0] == 0 or rows[-1, 1] != 0.0:
+        return None
+    moving = np.flatnonzero(rows[:, 1] != 0.0)
+    return int(rows[moving[-1] + 1 if moving.size else 0, 0])
+
+
+def zero_from(truth: np.ndarray, since_ns: int, hold: int = HOLD) -> int | None:
+    """Stamp of the first rig sample at or after ``since_ns`` from which the applied motor
+    command is exactly zero for ``hold`` samples, or None."""
+    t, u = truth[:, 0], truth[:, 1]
+    run = 0
+    for i in range(len(t)):
+        if t[i] < since_ns:
+            continue
+        run = run + 1 if u[i] == 0.0 else 0
+        if run >= hold:
+            return int(t[i - hold + 1])
+    return None
+
+
+class Loop:
+    """The running graph, the probe and the helpers every test uses."""
+
+    def __init__(self, graph: Graph, executor: Any, probe: Probe) -> None:
+        self.graph = graph
+        self.executor = executor
+        self.probe = probe
+
+    def node(self, name: str) -> NodeProcess | None:
+        return next((p for p in self.graph.nodes if p.name == name), None)
+
+    def until(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        self.graph.check_alive()
+        assert spin_until(self.executor, predicate, timeout_s), f'timed out waiting for {what}'
+        self.graph.check_alive()
+
+    def said(self, name: str, since: float, level: int, start: str | tuple[str, ...],
+             timeout_s: float = 5.0, accept: tuple[str, ...] = ()) -> Diag:
+        """Wait for a status of ``name`` heard after ``since`` with ``level`` and a message
+        starting ``start`` (or one of ``accept``); it, or a failure listing what was said."""
+        def found() -> Diag | None:
+            return next((d for d in self.probe.diags_of(name, since)
+                         if d.level == level and (d.message in accept if accept
+                                                  else d.message.startswith(start))), None)
+        spin_until(self.executor, lambda: found() is not None, timeout_s)
+        self.graph.check_alive()
+        d = found()
+        heard = [(x.level, x.message) for x in self.probe.diags_of(name, since)]
+        assert d is not None, \
+            f'{name} did not say {accept or start!r} (level {level}) in {timeout_s} s: {heard}'
+        return d
+
+    def spin(self, seconds: float) -> None:
+        spin_until(self.executor, lambda: False, seconds)
+        self.graph.check_alive()
+
+    def call(self, client: Any, what: str) -> str:
+        self.until(f'the {what} service', client.service_is_ready, 20.0)
+        future = client.call_async(Trigger.Request())
+        self.until(f'the {what} reply', future.done, 10.0)
+        assert future.result().success, future.result().message
+        return str(future.result().message)
+
+    def set_rig(self, **params: str) -> None:
+        client = self.probe.rig_params
+        self.until('the sim_rig parameter services', client.services_are_ready, 20.0)
+        future = client.set_parameters([Parameter(k.replace('__', '.'), value=v)
+                                        for k, v in params.items()])
+        self.until('the sim_rig parameter change', future.done, 10.0)
+        for result in future.result().results:
+            assert result.successful, result.reason
+
+    # --- nodes ----------------------------------------------------------------------------
+    def start_drivers(self, inject: bool = False) -> None:
+        for side in ('left', 'right'):
+            self.graph.start('lvdt_driver', name=f'lvdt_{side}',
+                             params_files=[config_path('lvdt_driver.yaml')],
+                             params={'side': side},
+                             remaps={f'lvdt/{side}/raw': f'inject/{side}/raw'} if inject
+                             else None)
+
+    def start_estimator(self) -> None:
+        self.graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')])
+
+    def start_controller(self) -> None:
+        self.graph.start('lqr_controller', params_files=[config_path('lqr_controller.yaml')],
+                         params={'autostart': True, 'mode': 'active'})
+
+    def kill(self, which: str | NodeProcess) -> int:
+        """SIGKILL a node's process group; forget it. The kill time (system clock, ns)."""
+        proc = self.node(which) if isinstance(which, str) else which
+        assert proc is not None and proc.alive(), f'{which} is not running'
+        t_kill = time.time_ns()
+        os.killpg(proc.popen.pid, signal.SIGKILL)
+        assert proc.popen.wait(timeout=10) == -signal.SIGKILL
+        self.graph.stop_node(proc)
+        return t_kill
+
+    def start_recorder(self, folder: Path, topics: tuple[str, ...], present: int = 0,
+                       **params: object) -> NodeProcess:
+        """An mcap_recorder process on ``topics``; returns once it records all of them (or
+        the first ``present``: the others have no publisher yet)."""
+        proc = self.graph.start('mcap_recorder', params={
+            'topics': ','.join(topics), 'output': str(folder), 'discovery_period_s': 0.25,
+            'record_node_parameters': False, **params})
+        since = time.monotonic()
+
+        def recording() -> bool:
+            d = [x for x in self.probe.diags_of('mcap_recorder: bag', since)
+                 if x.values.get('topics') == str(present or len(topics))]
+            return bool(d) and int(d[-1].values['messages_written']) > 0
+        self.until('the recorder to record every topic', recording, 40.0)
+        return proc
+
+    def stop_recorder(self, proc: NodeProcess, folder: Path) -> Bag:
+        """Stop the recorder cleanly (SIGINT) and read its bag: closed, undamaged."""
+        self.graph.stop_node(proc, timeout_s=15.0)
+        assert proc.popen.returncode == 0, proc.log_tail()
+        bag = read_bag(folder)
+        assert bag.ok, bag.damage
+        return bag
+
+    # --- the loop's state -----------------------------------------------------------------
+    def running(self) -> bool:
+        """True when the loop drives the motor: a valid estimate heard in the last 0.5 s and
+        a non-zero applied command in the rig's last samples (on a loaded machine the
+        watchdog stops the motor now and then when an estimate comes late)."""
+        p = self.probe
+        now = time.monotonic()
+        if len(p.truth) < HOLD or not p.estimate or not p.estimate[-1][2]:
+            return False
+        if now - p.truth_rx > 0.5 or now - p.estimate[-1][3] > 0.5:
+            return False
+        return any(r[1] != 0.0 for r in p.truth[-2 * HOLD:])
+
+    def fresh_status(self, name: str, timeout_s: float = 5.0) -> Diag:
+        """The first status of ``name`` published after now (its counts are current)."""
+        rx = time.monotonic()
+        self.until(f'a status of {name}', lambda: bool(self.probe.diags_of(name, rx)),
+                   timeout_s)
+        return self.probe.diags_of(name, rx)[0]
+
+    def wait_running(self, what: str = 'the loop to drive the motor',
+                     timeout_s: float = 30.0) -> None:
+        self.graph.check_alive()
+        if not spin_until(self.executor, self.running, timeout_s):
+            p, now = self.probe, time.monotonic()
+            names = ('sim_rig: rig', 'lvdt_driver: left', 'lvdt_driver: right',
+                     'roll_estimator', 'lqr_controller')
+            said = {n: (d.level, d.message) for n in names if (d := p.latest(n)) is not None}
+            pytest.fail(
+                f'timed out waiting for {what} ({timeout_s} s): {len(p.truth)} rig samples, '
+                f'the last {now - p.truth_rx:.2f} s ago, non-zero commands in the last '
+                f'{2 * HOLD}: {sum(r[1] != 0.0 for r in p.truth[-2 * HOLD:])}; last estimate '
+                f'{"valid" if p.estimate and p.estimate[-1][2] else "invalid"}, '
+                f'{now - p.estimate[-1][3] if p.estimate else math.inf:.2f} s ago; said {said}')
+
+
+@pytest.fixture(scope='module')
+def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
+    """The graph, started once for the module, and the probe (own domain and context)."""
+    with claim_domain() as claim:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=claim.domain_id)
+        executor = SingleThreadedExecutor(context=ctx)
+        try:
+            with Graph(claim.domain_id, tmp_path_factory.mktemp('fault_graph_logs')) as graph:
+                t0 = time.monotonic()
+                graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')])
+                probe = Probe(ctx, executor)
+                lp = Loop(graph, executor, probe)
+                lp.start_drivers()
+                lp.start_estimator()
+                lp.start_controller()
+                lp.wait_running('the graph to start and the loop to run', 90.0)
+                print(f'\ngraph up and the loop running after {time.monotonic() - t0:.1f} s')
+                yield lp
+        finally:
+            for node in list(executor.get_nodes()):
+                executor.remove_node(node)
+                node.destroy_node()
+            executor.shutdown()
+            rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def rig(loop: Loop) -> Iterator[Loop]:
+    """The loop, checked running at the start, with no fault left behind at the end."""
+    loop.graph.check_alive()
+    loop.probe.nonfinite.clear()
+    if not loop.running():
+        loop.call(loop.probe.reset, 'reset')
+        loop.wait_running()
+    yield loop
+    for proc in [n for n in loop.graph.nodes if n.name in ('mcap_recorder', 'fvi_sweep')]:
+        loop.graph.stop_node(proc)          # left by a failed test
+    assert loop.probe.nonfinite == [], \
+        f'non-finite values published on {sorted(set(loop.probe.nonfinite))}'
+
+
+def command_bound(lp: Loop, seconds: float) -> float:
+    """The largest |applied command| over the next ``seconds`` with no fault (rad/s)."""
+    t0 = time.time_ns()
+    lp.spin(seconds)
+    u = lp.probe.truth_array(t0)[:, 1]
+    assert u.size > 0.3 * seconds / PERIOD_S and np.any(u != 0.0)
+    return float(np.max(np.abs(u)))
+
+
+def kept_running(lp: Loop, t0: int, t1: int, ctrl_before: Diag, what: str) -> None:
+    """Between the stamps ``t0`` and ``t1`` the estimate stayed valid and the controller
+    answered no estimate with 'invalid' (its count on /diagnostics, heard after ``t1``)."""
+    p = lp.probe
+    est = [e[2] for e in p.estimate if t0 <= e[0] <= t1]
+    assert len(est) > 0.3 * (t1 - t0) / NS / PERIOD_S and all(est), \
+        f'{what}: the estimate went invalid'
+    rx = time.monotonic()
+    lp.until('a controller status', lambda: bool(p.diags_of('lqr_controller', rx)), 5.0)
+    after = p.latest('lqr_controller')
+    assert after.values['invalid'] == ctrl_before.values['invalid'], \
+        f'{what}: the controller stopped the motor on an invalid estimate'
+
+
+def bag_rows(bag: Bag, topic: str, value: Callable[[Any], float]) -> list[tuple[int, float]]:
+    """(header stamp ns, value) of every message of ``topic`` in the bag."""
+    return [(stamp_to_ns(m.header.stamp), value(m)) for _, m in bag.decoded(topic)]
+
+
+def bag_diags(bag: Bag) -> list[tuple[str, int, str]]:
+    """(name, level, message) of every status on /diagnostics in the bag."""
+    out = []
+    for _, arr in bag.decoded('/diagnostics'):
+        for s in arr.status:
+            level = s.level if isinstance(s.level, int) else int.from_bytes(s.level, 'little')
+            out.append((s.name, level, s.message))
+    return out
+
+
+def bag_all_finite(bag: Bag, topic: str) -> int:
+    """How many messages of ``topic`` the bag holds; asserts every number in them finite."""
+    n = 0
+    for _, m in bag.decoded(topic):
+        if hasattr(m, 'position'):
+            values = [*m.position, *m.velocity, *m.effort]
+        elif hasattr(m, 'point'):
+            values = [m.point.x, m.point.y, m.point.z]
+        else:
+            values = [m.vector.x, m.vector.y, m.vector.z]
+        assert all(math.isfinite(v) for v in values), f'non-finite value recorded on {topic}'
+        n += 1
+    return n
+
+
+def _joint(name: str, attr: str) -> Callable[[Any], float]:
+    return lambda m: float(getattr(m, attr)[list(m.name).index(name)])
+
+
+ERROR = 2
+WARN = 1
+CTRL_INVALID = 'estimate flagged invalid: motor stopped'
+CTRL_STALE = 'estimate stale: motor stopped'
+RIG_TIMEOUT = 'speed command timed out: motor stopped'
+STOPPED = (CTRL_INVALID, CTRL_STALE)
+#: How far sim_rig's sample time may lag the other nodes' clocks (it catches up at most 10
+#: samples a tick, sim_rig.py _MAX_CATCH_UP), with a margin.
+LAG_NS = int(15 * PERIOD_S * NS)
+#: Scheduling and transport allowance on a loaded 2-core machine (s), for a chain of node
+#: processes (rig -> driver -> estimator -> controller -> rig) and for one hop.
+SLACK_S = 0.5
+HOP_SLACK_S = 0.1
+
+# --- 1. LVDT faults ------------------------------------------------------------------------
+#: (side, sim_rig fault mode): both drivers, every mode that stops the sensor.
+LVDT_FAULTS = (('left', 'dropout'), ('left', 'nan'), ('right', 'inf'), ('left', 'out_of_stroke'),
+               ('right', 'stuck'), ('left', 'dropout'))
+
+
+def _faulty(mode: str, volts: list[float]) -> bool:
+    """True when every raw voltage recorded during the fault is what the fault makes."""
+    if mode == 'nan':
+        return all(math.isnan(v) for v in volts)
+    if mode == 'inf':
+        return all(math.isinf(v) for v in volts)
+    if mode == 'out_of_stroke':
+        return all(v == RIG['lvdt.rail_v'] for v in volts)
+    if mode == 'stuck':
+        return len(set(volts)) == 1
+    return volts == []          # dropout: no sample at all
+
+
+def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> None:
+    """NaN, inf, out of stroke, stuck, dropout: the driver stops publishing and says which
+    fault; the estimate goes invalid; the controller commands exactly zero, the rig applies
+    zero, and both say so; clearing the fault brings the loop back."""
+    p = rig.probe
+    topics = ('lvdt/left/raw', 'lvdt/right/raw', 'lvdt/left/displacement',
+              'lvdt/right/displacement', 'roll/estimate', 'actuator/speed_cmd', 'sim/truth',
+              '/diagnostics')
+    rec = rig.start_recorder(tmp_path / 'bag', topics)
+    windows = []
+    invalid_said: list[bool] = []
+    for side, mode in LVDT_FAULTS:
+        rig.wait_running(f'the loop to run before {side} {mode}')
+        driver = f'lvdt_driver: {side}'
+        ctrl_before = rig.fresh_status('lqr_controller')
+        assert ctrl_before is not None
+        rx_set, t_set = time.monotonic(), time.time_ns()
+        rig.set_rig(**{f'fault_{side}__mode': mode})
+        rig.until(f'{side} {mode}: an invalid estimate', lambda: any(
+            not e[2] for e in p.estimate[-50:] if e[3] > rx_set), 10.0)
+        said = rig.said(driver, rx_set, ERROR, f'{mode}:')
+        assert said.message.endswith('not publishing')
+        rig.said('roll_estimator', rx_set, ERROR, 'estimate invalid')
+        # The controller says it stopped the motor: as the estimate is flagged invalid, or,
+        # when the machine is so loaded that even the invalid estimates come late, as stale.
+        stopped = rig.said('lqr_controller', rx_set, ERROR, '', accept=STOPPED)
+        invalid_said.append(stopped.message == CTRL_INVALID)
+        detect = LVDT['stuck_time_s'] if mode == 'stuck' else 0.0
+        bound = detect + EST['invalid_timeout_s'] + SLACK_S
+        rig.spin(max(0.3, (t_set - time.time_ns()) / NS + bound + 0.3))
+        ctrl_after = p.latest('lqr_controller')
+        answered = int(ctrl_after.values['invalid']) - int(ctrl_before.values['invalid'])
+        rx_clear, t_clear = time.monotonic(), time.time_ns()
+        rig.set_rig(**{f'fault_{side}__mode': 'none'})
+        rig.wait_running(f'the loop to recover after {side} {mode}', 10.0)
+        truth = p.truth_array(t_set)
+        t_zero = zero_run_start(truth, t_clear)
+        assert t_zero is not None, f'{side} {mode}: the rig applied a command at the clear'
+        # From then until the fault was cleared the rig applied exactly zero, every sample,
+        # and every command the controller sent meanwhile was zero.
+        held = truth[(truth[:, 0] >= t_zero) & (truth[:, 0] <= t_clear)]
+        assert held.shape[0] > 0.5 * (t_clear - t_zero) / NS / PERIOD_S
+        # (commands are stamped on the controller's clock, the rig's samples on the rig's,
+        # which lags it by up to 10 samples when the machine is loaded)
+        sent = [u for s, u, _ in p.cmds if t_zero + LAG_NS <= s <= t_clear]
+        assert len(sent) > 0.3 * (t_clear - t_zero) / NS * EST['predict_rate_hz']
+        assert all(u == 0.0 for u in sent)
+        # Once invalid, the estimate stayed invalid until the fault was cleared.
+        t_inv = next(e[0] for e in p.estimate if e[3] > rx_set and not e[2])
+        assert not [e for e in p.estimate if t_inv <= e[0] <= t_clear and e[2]]
+        t_back = next(int(r[0]) for r in truth if r[0] > t_clear and r[1] != 0.0)
+        # The faulted side published nothing after the fault was found.
+        found = t_set + int(LVDT['stuck_time_s'] * NS if mode == 'stuck' else 0) + 50 * MS
+        late = [s for s, _ in p.disp[side] if found < s < t_clear]
+        assert late == [], f'{side} {mode}: {len(late)} displacements published while faulted'
+        rig.until(f'the {side} driver ok again', lambda: any(
+            d.level == 0 and d.message == 'ok' for d in p.diags_of(driver, rx_clear)), 5.0)
+        latency = (t_zero - t_set) / NS
+        recovery = (t_back - t_clear) / NS
+        print(f'{side} LVDT {mode}: motor command 0 after {latency:.3f} s (bound {bound:.2f} s:'
+              f' {"stuck_time_s + " if detect else ""}invalid_timeout_s + {SLACK_S} s), held '
+              f'0 for {(t_clear - t_zero) / NS:.2f} s; driven again {recovery:.3f} s after '
+              'clearing')
+        assert latency <= bound
+        assert (t_clear - t_zero) / NS >= 0.3
+        assert recovery <= 1.0
+        # It answered the invalid estimates with zeros (counted 'invalid' on /diagnostics).
+        assert answered >= 3, f'{side} {mode}: {answered} invalid estimates answered'
+        windows.append((side, mode, t_set, t_zero, t_clear))
+    bag = rig.stop_recorder(rec, tmp_path / 'bag')
+
+    # What was recorded: the faulty raw voltages, and none of them downstream.
+    for topic in topics[2:6]:
+        assert bag_all_finite(bag, topic) > 1000
+    raw = {s: bag_rows(bag, f'/lvdt/{s}/raw', lambda m: m.vector.x) for s in ('left', 'right')}
+    disp = {s: bag_rows(bag, f'/lvdt/{s}/displacement', lambda m: m.point.z)
+            for s in ('left', 'right')}
+    cmd = bag_rows(bag, '/actuator/speed_cmd', _joint('his_motor', 'velocity'))
+    applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
+    diags = bag_diags(bag)
+    for side, mode, t_set, t_zero, t_clear in windows:
+        volts = [v for s, v in raw[side] if t_set + 100 * MS <= s <= t_clear]
+        assert _faulty(mode, volts), f'recorded {side} raw during {mode}: {volts[:5]}'
+        assert mode == 'dropout' or len(volts) > 0.5 * (t_clear - t_set) / NS / PERIOD_S
+        found = t_set + int(LVDT['stuck_time_s'] * NS if mode == 'stuck' else 0) + 50 * MS
+        assert not [s for s, _ in disp[side] if found < s < t_clear]
+        assert all(u == 0.0 for s, u in cmd if t_zero + LAG_NS <= s <= t_clear)
+        in_window = [u for s, u in applied if t_zero <= s <= t_clear]
+        assert len(in_window) > 0.8 * (t_clear - t_zero) / NS / PERIOD_S
+        assert all(u == 0.0 for u in in_window)
+        assert any(n == f'lvdt_driver: {side}' and lv == ERROR and m.startswith(f'{mode}:')
+                   for n, lv, m in diags), f'{side} {mode} not in the recorded diagnostics'
+    assert any(invalid_said), 'the controller never said the estimate was flagged invalid'
+    assert any(n == 'lqr_controller' and lv == ERROR and m == CTRL_INVALID
+               for n, lv, m in diags)
+
+
+def test_lvdt_spikes_are_rejected_and_never_drive_the_motor(rig: Loop, tmp_path: Path) -> None:
+    """2 V (20 mm) spikes on the right LVDT: the driver drops each one (counted, WARN), no
+    published displacement is off the truth by more than the noise, the estimate stays valid
+    and the motor command stays within what it is without spikes."""
+    p = rig.probe
+    topics = ('lvdt/right/raw', 'lvdt/right/displacement', 'actuator/speed_cmd', 'sim/truth',
+              '/diagnostics')
+    rec = rig.start_recorder(tmp_path / 'bag', topics)
+    baseline = command_bound(rig, 2.0)
+    driver = 'lvdt_driver: right'
+    before, ctrl_before = p.latest(driver), p.latest('lqr_controller')
+    assert before is not None and ctrl_before is not None
+    rx_set, t_set = time.monotonic(), time.time_ns()
+    rig.set_rig(fault_right__mode='spike')
+    rig.spin(4.0)
+    t_clear = time.time_ns()
+    rig.set_rig(fault_right__mode='none')
+    rig.spin(1.2)
+    rig.wait_running()
+    truth = p.truth_array(t_set)
+    during = truth[truth[:, 0] <= t_clear]
+    true_z = {int(r[0]): r[6] for r in p.truth[bisect.bisect_left(p.truth, (t_set,)):]}
+    errors = [abs(z - true_z[s]) for s, z in p.disp['right'] if t_set <= s <= t_clear
+              and s in true_z]
+    assert len(errors) > 0.5 * (t_clear - t_set) / NS / PERIOD_S
+    worst_mm = 1e3 * max(errors)
+    spikes = int(p.latest(driver).values['faults_spike']) - int(before.values['faults_spike'])
+    expected = RIG['fault_right.spike_probability'] * (t_clear - t_set) / NS / PERIOD_S
+    peak = float(np.max(np.abs(during[:, 1])))
+    print(f'right LVDT spikes ({RIG["fault_right.spike_v"]:g} V): {spikes} rejected '
+          f'(about {expected:.0f} injected), worst published displacement error '
+          f'{worst_mm:.2f} mm, peak motor command {peak:.2f} rad/s (without spikes '
+          f'{baseline:.2f} rad/s)')
+    assert worst_mm < 1.0          # 10 x the LVDT noise; a spike is 20 mm
+    assert spikes >= 0.3 * expected
+    assert any(d.level == WARN and d.message.startswith('spike:')
+               for d in p.diags_of(driver, rx_set))
+    kept_running(rig, t_set, t_clear, ctrl_before, 'spikes')
+    assert peak <= 2.0 * baseline + 1.0
+    bag = rig.stop_recorder(rec, tmp_path / 'bag')
+    raw = bag_rows(bag, '/lvdt/right/raw', lambda m: m.vector.x)
+    gain = RIG['lvdt.sensitivity_v_per_m']
+    recorded_spikes = sum(1 for s, v in raw if t_set <= s <= t_clear and s in true_z
+                          and abs(v - gain * true_z[s]) > 0.5 * RIG['fault_right.spike_v'])
+    assert recorded_spikes >= 0.3 * expected
+    disp = bag_rows(bag, '/lvdt/right/displacement', lambda m: m.point.z)
+    assert max(abs(z - true_z[s]) for s, z in disp if s in true_z) < 1e-3
+    applied = [u for s, u in bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
+               if t_set <= s <= t_clear]
+    assert applied and max(abs(u) for u in applied) <= 2.0 * baseline + 1.0
+
+
+# --- 2. skewed and out-of-order stamps -----------------------------------------------------
+def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
+    """The drivers hear the rig through a relay in this process that shifts or reorders the
+    stamps. Within pair_tolerance_s the estimator pairs left and right (the pair's stamp is
+    their mean); beyond it nothing pairs (counted), the estimate goes invalid and the motor
+    stops; a sample older than the one before is refused by its driver (counted on
+    /diagnostics) and never reaches the estimator; nothing reaches the motor that would not
+    without the fault."""
+    p = rig.probe
+    for side in ('left', 'right'):
+        rig.graph.stop_node(rig.node(f'lvdt_{side}'))
+    relay = p.start_relay()
+    try:
+        rig.start_drivers(inject=True)
+        rig.wait_running('the loop to run through the relay', 60.0)
+        topics = ('inject/left/raw', 'inject/right/raw', 'roll/measured', 'actuator/speed_cmd',
+                  'sim/truth', '/diagnostics')
+        rec = rig.start_recorder(tmp_path / 'bag', topics)
+        baseline = command_bound(rig, 1.5)
+        tol_ns = int(EST['pair_tolerance_s'] * NS)
+
+        # A: the right samples 0.4 tolerance late: still paired, at their mean stamp.
+        small = 2 * (int(0.4 * tol_ns) // 2)
+        ctrl_before = rig.fresh_status('lqr_controller')
+        relay.skewed.clear()
+        relay.skew_ns['right'] = small
+        rig.spin(1.5)
+        relay.skew_ns['right'] = 0
+        t_a, t_a_end = relay.skewed[0], relay.skewed[-1]     # rig time
+        stamps = {r[0] for r in p.truth[bisect.bisect_left(p.truth, (t_a,)):]}
+        paired = [m for m in p.measured if t_a <= m <= t_a_end]
+        assert len(paired) > 0.3 * (t_a_end - t_a) / NS / PERIOD_S
+        assert all(m - small // 2 in stamps for m in paired), 'a pair of unrelated samples'
+        kept_running(rig, t_a, t_a_end, ctrl_before, 'a skew inside the tolerance')
+
+        # B: 3 tolerances late (and 2 from the next sample): nothing pairs, the motor stops.
+        rig.wait_running()
+        before = p.latest('roll_estimator')
+        rx_b = time.monotonic()
+        relay.skewed.clear()
+        relay.skew_ns['right'] = 3 * tol_ns
+        rig.said('roll_estimator', rx_b, ERROR, 'estimate invalid')
+        rig.said('lqr_controller', rx_b, ERROR, '', accept=STOPPED)
+        rig.spin(1.2)
+        during = p.latest('roll_estimator')
+        relay.skew_ns['right'] = 0
+        t_b, t_b_end = relay.skewed[0], relay.skewed[-1]     # rig time
+        rig.wait_running('the loop to recover from the skew', 10.0)
+        t_zero = zero_run_start(p.truth_array(t_b), t_b_end)
+        assert t_zero is not None, 'the rig applied a command with the sides unpaired'
+        latency = (t_zero - t_b) / NS
+        pairs = [m for m in p.measured if t_b <= m <= t_b_end]
+        unmatched = int(during.values['unmatched_dropped']) - \
+            int(before.values['unmatched_dropped'])
+        span_samples = (during.rx - rx_b) / PERIOD_S
+        print(f'skew {3 * tol_ns / MS:g} ms (pair_tolerance_s {tol_ns / MS:g} ms): 0 pairs, '
+              f'{unmatched} samples dropped unmatched, motor command 0 after {latency:.3f} s; '
+              f'skew {small / 1e6:g} ms: {len(paired)} pairs, all at the mean stamp')
+        assert pairs == [], f'{len(pairs)} pairs made of samples {3 * tol_ns / MS} ms apart'
+        assert unmatched >= 0.5 * span_samples
+        assert latency <= EST['invalid_timeout_s'] + SLACK_S
+
+        # C: every 10th left sample arrives after the next one.
+        rig.wait_running()
+        left = 'lvdt_driver: left'
+        before_drv, before_est = p.latest(left), p.latest('roll_estimator')
+        ctrl_before = rig.fresh_status('lqr_controller')
+        rx_c, t_c = time.monotonic(), time.time_ns()
+        relay.reorder_every['left'] = 10
+        rig.spin(2.5)
+        t_c_end = time.time_ns()
+        reordered = relay.reordered['left']
+        relay.reorder_every['left'] = 0
+        rig.spin(1.2)
+        rig.wait_running()
+        refused = int(p.latest(left).values['faults_time_backwards']) - \
+            int(before_drv.values['faults_time_backwards'])
+        jumps = int(p.latest('roll_estimator').values['resets_time_jump']) - \
+            int(before_est.values['resets_time_jump'])
+        rig.said(left, rx_c, WARN, 'time_backwards:')
+        left_out = [s for s, _ in p.disp['left'] if t_c <= s <= t_c_end]
+        truth = p.truth_array(t_c)
+        window = truth[truth[:, 0] <= t_c_end]
+        peak = float(np.max(np.abs(window[:, 1])))
+        print(f'out of order: {reordered} left samples sent late, {refused} refused by the '
+              f'driver, {jumps} estimator time-jump resets, peak motor command {peak:.2f} '
+              f'rad/s (without {baseline:.2f})')
+        assert reordered >= 0.5 * (t_c_end - t_c) / NS / PERIOD_S / 10
+        assert refused >= 0.8 * reordered
+        assert jumps == 0
+        assert all(b > a for a, b in zip(left_out, left_out[1:])), 'out of order published'
+        measured = [m for m in p.measured if t_c <= m <= t_c_end]
+        assert all(b > a for a, b in zip(measured, measured[1:]))
+        kept_running(rig, t_c, t_c_end, ctrl_before, 'reordered samples')
+        assert peak <= 2.0 * baseline + 1.0
+
+        bag = rig.stop_recorder(rec, tmp_path / 'bag')
+        injected = [s for s, _ in bag_rows(bag, '/inject/left/raw', lambda m: m.vector.x)
+                    if t_c <= s <= t_c_end]
+        backwards = sum(1 for a, b in zip(injected, injected[1:]) if b < a)
+        assert backwards >= 0.5 * reordered, 'the recorded input shows no reordering'
+        rec_measured = [s for s, _ in bag_rows(bag, '/roll/measured', lambda m: m.vector.x)]
+        assert all(b > a for a, b in zip(rec_measured, rec_measured[1:]))
+        assert not [s for s in rec_measured if t_b <= s <= t_b_end]
+        assert all(s - small // 2 in stamps for s in rec_measured
+                   if t_a <= s <= t_a_end)
+        applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
+        assert all(u == 0.0 for s, u in applied if t_zero <= s <= t_b_end)
+    finally:
+        for side in ('left', 'right'):
+            proc = rig.node(f'lvdt_{side}')
+            if proc is not None:
+                rig.graph.stop_node(proc)
+        p.stop_relay()
+        rig.start_drivers()
+    rig.wait_running('the loop to run on the drivers again', 60.0)
+
+
+# --- 3. a node killed ------------------------------------------------------------------------
+def _busy_motor(rig: Loop) -> float:
+    """Drop the rig (a step roll moment) and let the loop work; the motor speed (rad/s)."""
+    rig.call(rig.probe.reset, 'reset')
+    rig.wait_running()
+    rig.call(rig.probe.drop, 'drop test')
+    rig.spin(0.4)
+    rig.wait_running()
+    speed = max(abs(r[2]) for r in rig.probe.truth[-HOLD:])
+    assert speed > 5.0, f'the motor is not working after the drop: {speed} rad/s'
+    # Kill while a command is in force (on a loaded machine the watchdog stops the motor now
+    # and then between two late estimates).
+    rig.until('a non-zero command', lambda: rig.probe.cmds[-1][1] != 0.0 and
+              rig.probe.truth[-1][1] != 0.0, 5.0)
+    return speed
+
+
+def _motor_stopped(truth: np.ndarray, t_zero: int, speed: float) -> float:
+    """The largest |motor speed| from 50 ms (5 speed-loop time constants) after the command
+    went to zero; asserted below 2 % of the speed it had."""
+    after = truth[truth[:, 0] >= t_zero + 5 * RIG['actuator.speed_time_constant_s'] * NS]
+    assert after.shape[0] > 10
+    left = float(np.max(np.abs(after[:, 2])))
+    assert left <= 0.02 * speed, f'the motor still turns at {left:.3f} rad/s'
+    return left
+
+
+def test_estimator_killed_the_controller_watchdog_stops_the_motor(
+        rig: Loop, tmp_path: Path) -> None:
+    p = rig.probe
+    topics = ('roll/estimate', 'actuator/speed_cmd', 'sim/truth', '/diagnostics')
+    rec = rig.start_recorder(tmp_path / 'bag', topics)
+    speed = _busy_motor(rig)
+    rx_kill = time.monotonic()
+    t_kill = rig.kill('roll_estimator')
+    rig.until('the motor command zero after the kill',
+              lambda: zero_from(p.truth_array(t_kill), t_kill) is not None, 10.0)
+    rig.said('lqr_controller', rx_kill, ERROR, CTRL_STALE)
+    rig.spin(1.2)
+    t_end = time.time_ns()
+    truth = p.truth_array(t_kill)
+    t_zero = zero_run_start(truth, t_end)
+    assert t_zero is not None, 'the rig applied a command after the estimator died'
+    latency = (t_zero - t_kill) / NS
+    last_estimate = max(e[0] for e in p.estimate if e[3] < rx_kill + 1.0)
+    # The controller's watchdog stopped the motor: it kept sending zero commands, fresh, so
+    # the rig's own command timeout never ran out.
+    zeros = [u for s, u, _ in p.cmds if s >= t_zero]
+    assert zeros and all(u == 0.0 for u in zeros)
+    assert len(zeros) >= 0.5 * (t_end - t_zero) / NS / WATCHDOG_PERIOD_S
+    rig_said = [d for d in p.diags_of('sim_rig: rig', rx_kill + 0.5)]
+    assert rig_said and all(d.values['command_timed_out'] == 'False' for d in rig_said)
+    left = _motor_stopped(truth, t_zero, speed)
+    bound = CTRL['estimate_timeout_s'] + WATCHDOG_PERIOD_S + SLACK_S
+    print(f'estimator killed: motor command 0 after {latency:.3f} s (last estimate '
+          f'{(t_kill - last_estimate) / 1e6:.0f} ms before the kill; bound {bound:.2f} s = '
+          f'estimate_timeout_s + watchdog period + {SLACK_S} s), motor {speed:.1f} -> '
+          f'{left:.3f} rad/s')
+    assert latency <= bound
+    bag = rig.stop_recorder(rec, tmp_path / 'bag')
+    assert not [s for s, _ in bag_rows(bag, '/roll/estimate', lambda m: m.position[0])
+                if s > t_kill]
+    recorded = [u for s, u in bag_rows(bag, '/actuator/speed_cmd',
+                                       _joint('his_motor', 'velocity')) if s >= t_zero]
+    assert len(recorded) >= 0.5 * len(zeros) and all(u == 0.0 for u in recorded)
+    applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
+    assert all(u == 0.0 for s, u in applied if s >= t_zero)
+    assert any(n == 'lqr_controller' and lv == ERROR and m == CTRL_STALE
+               for n, lv, m in bag_diags(bag))
+    rig.call(p.reset, 'reset')
+    t0 = time.monotonic()
+    rig.start_estimator()
+    rig.wait_running('the loop to run on a new estimator', 60.0)
+    print(f'estimator restarted: the loop drives the motor again after '
+          f'{time.monotonic() - t0:.1f} s')
+
+
+def test_controller_killed_the_rig_command_timeout_stops_the_motor(
+        rig: Loop, tmp_path: Path) -> None:
+    p = rig.probe
+    topics = ('actuator/speed_cmd', 'sim/truth', '/diagnostics')
+    rec = rig.start_recorder(tmp_path / 'bag', topics)
+    speed = _busy_motor(rig)
+    rx_kill = time.monotonic()
+    t_kill = rig.kill('lqr_controller')
+    rig.until('the motor command zero after the kill',
+              lambda: zero_from(p.truth_array(t_kill), t_kill) is not None, 10.0)
+    rig.said('sim_rig: rig', rx_kill, WARN, RIG_TIMEOUT)
+    rig.spin(0.5)
+    t_end = time.time_ns()
+    truth = p.truth_array(t_kill - 100 * MS)
+    t_zero = zero_run_start(truth, t_end)
+    assert t_zero is not None and t_zero > t_kill
+    timeout = RIG['actuator.command_timeout_s']
+    latency = (t_zero - t_kill) / NS
+    # The command in force when the rig stopped the motor: the value it applied until then.
+    before = truth[truth[:, 0] < t_zero]
+    in_force = before[-1, 1]
+    assert in_force != 0.0
+    last_cmd = max(s for s, u, _ in p.cmds if u == in_force)
+    assert last_cmd <= t_kill
+    held = (t_zero - last_cmd) / NS
+    # The rig held the last command until it was command_timeout_s old, then applied zero.
+    changed = np.flatnonzero(before[:, 1] != in_force)
+    held_from = before[changed[-1] + 1 if changed.size else 0, 0]
+    assert (t_zero - held_from) / NS >= 0.5 * timeout
+    left = _motor_stopped(truth, t_zero, speed)
+    bound = timeout + HOP_SLACK_S
+    print(f'controller killed: motor command 0 after {latency:.3f} s ({held:.3f} s after its '
+          f'last command; command_timeout_s {timeout:g} s; bound {bound:.2f} s), motor '
+          f'{speed:.1f} -> {left:.3f} rad/s')
+    assert timeout <= held <= timeout + 2 * PERIOD_S + 0.002
+    assert latency <= bound
+    assert rig.probe.latest('sim_rig: rig').values['command_timed_out'] == 'True'
+    bag = rig.stop_recorder(rec, tmp_path / 'bag')
+    recorded = bag_rows(bag, '/actuator/speed_cmd', _joint('his_motor', 'velocity'))
+    assert recorded and max(s for s, _ in recorded) <= t_kill
+    applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
+    assert all(u == 0.0 for s, u in applied if s >= t_zero)
+    assert any(u != 0.0 for s, u in applied if last_cmd < s < t_zero)
+    assert any(n == 'sim_rig: rig' and lv == WARN and m == RIG_TIMEOUT
+               for n, lv, m in bag_diags(bag))
+    rig.call(p.reset, 'reset')
+    t0 = time.monotonic()
+    rig.start_controller()
+    rig.wait_running('the loop to run on a new controller', 60.0)
+    print(f'controller restarted: the loop drives the motor again after '
+          f'{time.monotonic() - t0:.1f} s')
+
+
+# --- 4. a sweep beyond the roll limit --------------------------------------------------------
+def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
+        rig: Loop, tmp_path: Path) -> None:
+    p = rig.probe
+    limit_deg, ramp_s, amplitude = 0.5, 0.5, 10.0
+    topics = ('sim/truth', '/diagnostics', 'disturbance/roll_moment', 'fvi/progress')
+    rec = rig.start_recorder(tmp_path / 'bag', topics, present=2)
+    rx0, t0 = time.monotonic(), time.time_ns()
+    proc = rig.graph.start('fvi_sweep', params_files=[config_path('fvi_sweep.yaml')], params={
+        'autostart': True, 'excitation': 'stepped', 'count': 1, 'f_min_hz': 2.1,
+        'f_max_hz': 2.1, 'amplitude_nm': amplitude, 'roll_limit_deg': limit_deg,
+        'abort_ramp_s': ramp_s, 'ramp_max_s': 1.0, 'settle_min_s': 2.0,
+        'measure_min_s': 1.0, 'input_source': 'commanded', 'roll_timeout_s': 2.0,
+        'output_dir': str(tmp_path / 'fvi')})
+    rig.until('the recorder to record the sweep\'s topics', lambda: any(
+        d.values.get('topics') == '4' for d in p.diags_of('mcap_recorder: bag', rx0)), 30.0)
+    rig.until('the sweep to abort', lambda: any(
+        d.values.get('state') == 'aborted' and d.values.get('output') for d in p.progress
+        if d.rx > rx0), 60.0)
+    rig.spin(0.6)
+    aborted = next(d for d in p.progress if d.rx > rx0 and d.values.get('state') == 'aborted')
+    assert aborted.level == ERROR
+    assert f'beyond the limit {limit_deg:g} deg' in aborted.values['reason']
+    rig.said('fvi_sweep', rx0, ERROR, 'sweep aborted')
+    rig.graph.stop_node(proc)
+    truth = p.truth_array(t0)
+    t, d, roll = truth[:, 0], truth[:, 4], truth[:, 3]
+    moving = np.flatnonzero(d != 0.0)
+    assert moving.size > 100, 'the sweep never excited the rig'
+    end = moving[-1]
+    assert np.all(d[end + 1:] == 0.0) and end + 10 < d.size
+    # Walk back from the last non-zero moment while |d| grows and keeps its sign: the ramp.
+    start = end
+    while start > 0 and abs(d[start - 1]) >= abs(d[start]) and d[start - 1] * d[end] > 0:
+        start -= 1
+    ramp = (t[end] + PERIOD_S * NS - t[start]) / NS
+    steps = np.abs(np.diff(d[start:end + 2]))
+    peak_deg = math.degrees(float(np.max(np.abs(roll))))
+    # What the sweep sent, on its own clock: from the abort a straight line to zero. Back
+    # from the first zero, the samples on the line through it: the ramp.
+    sent = np.array([m for m in p.moment if m[0] >= t0])
+    k = int(np.flatnonzero(sent[:, 1] != 0.0)[-1])
+    assert k + 1 < len(sent) and np.all(sent[k + 1:, 1] == 0.0)
+    near = sent[(sent[:, 0] >= sent[k, 0] - 0.3 * ramp_s * NS) & (sent[:, 0] <= sent[k, 0])]
+    a, b = np.polyfit((near[:, 0] - sent[k, 0]) / NS, np.abs(near[:, 1]), 1)
+    t_end = sent[k, 0] - b / a * NS           # where the line reaches zero
+    slope = -a
+    i = k
+    while i > 0 and abs(abs(sent[i - 1, 1]) - slope * (t_end - sent[i - 1, 0]) / NS) <= \
+            0.02 * slope * ramp_s:
+        i -= 1
+    line = sent[i:k + 1]
+    span = (t_end - line[0, 0]) / NS
+    print(f'FVI sweep, roll limit {limit_deg:g} deg: aborted ({aborted.values["reason"]}), '
+          f'peak roll {peak_deg:.2f} deg; moment ramped from {abs(line[0, 1]):.2f} N*m to 0 '
+          f'over {span:.3f} s as sent (abort_ramp_s {ramp_s:g}), {ramp:.3f} s as the rig '
+          'applied it')
+    assert span == pytest.approx(ramp_s, abs=2 * PERIOD_S)
+    assert len(line) >= 0.8 * ramp_s / PERIOD_S
+    assert ramp == pytest.approx(ramp_s, abs=0.1)
+    assert np.max(steps) <= 0.1 * abs(d[start])      # no step: an instant stop would be 100 %
+    assert peak_deg < 3.0 * limit_deg       # without the abort: about 2.7 deg
+    assert float(aborted.values['peak_roll_deg']) >= limit_deg
+    bag = rig.stop_recorder(rec, tmp_path / 'bag')
+    sent = bag_rows(bag, '/disturbance/roll_moment', lambda m: m.wrench.torque.x)
+    assert sent and sent[-1][1] == 0.0
+    tail = [abs(u) for s, u in sent if s >= t[start]]
+    assert all(b <= a + 1e-12 for a, b in zip(tail, tail[1:]))
+    assert any(n == 'fvi_sweep' and lv == ERROR and 'sweep aborted' in m
+               for n, lv, m in bag_diags(bag))
+    assert (Path(aborted.values['output']) / 'report.md').is_file()
+    rig.wait_running()
+
+
+# --- 5. the recorder killed ------------------------------------------------------------------
+def test_recorder_killed_leaves_a_readable_contiguous_prefix(rig: Loop, tmp_path: Path) -> None:
+    p = rig.probe
+    chunk_s = 0.2
+    topics = ('lvdt/left/raw', 'lvdt/right/raw', 'sim/truth', 'actuator/speed_cmd',
+              '/diagnostics')
+    rec = rig.start_recorder(tmp_path / 'bag', topics, chunk_interval_s=chunk_s)
+    rig.spin(2.0)
+    t_kill = rig.kill(rec)
+    rig.spin(0.3)
+    rig.wait_running()            # the loop does not care
+    bag = read_bag(tmp_path / 'bag')
+    assert len(bag.damage) == 1 and 'no footer' in str(bag.damage[0]), bag.damage
+    last_log = max(m.log_time_ns for m in bag.messages)
+    lost_s = (t_kill - last_log) / NS
+    counts = {}
+    for topic in ('/lvdt/left/raw', '/lvdt/right/raw', '/sim/truth'):
+        msgs = bag.on(topic)
+        seq = [m.sequence for m in msgs]
+        assert len(msgs) > 1.0 / PERIOD_S and all(seq), topic
+        # Nothing missing from the first to the last message: publication sequence numbers
+        # consecutive, and every sample the probe heard in that span is in the bag.
+        gaps = [(a, b) for a, b in zip(seq, seq[1:]) if b != a + 1]
+        assert gaps == [], f'{topic}: sequence gaps {gaps[:5]}'
+        stamps = [stamp_to_ns(bag.decode(m).header.stamp) for m in msgs]
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))
+        counts[topic] = len(msgs)
+        if topic == '/sim/truth':
+            heard = [r[0] for r in p.truth if stamps[0] <= r[0] <= stamps[-1]]
+            assert set(heard) <= set(stamps)
+            assert len(heard) > 0.9 * len(stamps)
+        else:
+            side = topic.split('/')[2]
+            assert stamps[-1] >= t_kill - int((chunk_s + 0.5) * NS), side
+    print(f'recorder killed: bag readable to {lost_s:.3f} s before the kill (chunk_interval_s '
+          f'{chunk_s:g} s), {len(bag.messages)} messages, no gaps: '
+          f'{", ".join(f"{k} {v}" for k, v in counts.items())}')
+    assert lost_s <= chunk_s + 0.1 + SLACK_S        # a chunk, the recorder's 0.1 s tick
+    recovered = recover_bag(tmp_path / 'bag', tmp_path / 'recovered')
+    again = read_bag(tmp_path / 'recovered')
+    assert again.ok and len(again.messages) == len(recovered.messages) == len(bag.messages)
