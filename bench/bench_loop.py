@@ -89,7 +89,9 @@ def overrides(rate: float, executor: str | None) -> dict[str, object]:
                                         'physics_rate_hz': 1000.0 if rate <= 1000 else rate}},
         **{f'lvdt_{s}': {'ros__parameters': {**common, 'sample_rate_hz': rate}}
            for s in ('left', 'right')},
-        'roll_estimator': {'ros__parameters': dict(common)},
+        # left and right share each stamp: pair within a quarter period, never a neighbour
+        'roll_estimator': {'ros__parameters': {**common,
+                                               'pair_tolerance_s': min(1e-3, 0.25 / rate)}},
         'lqr_controller': {'ros__parameters': {**common, 'autostart': True, 'mode': 'active',
                                                'publish_command_source': True}},
     }
