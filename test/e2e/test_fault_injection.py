@@ -411,7 +411,12 @@ def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
         rclpy.init(context=ctx, domain_id=claim.domain_id)
         executor = SingleThreadedExecutor(context=ctx)
         try:
-            with Graph(claim.domain_id, tmp_path_factory.mktemp('fault_graph_logs')) as graph:
+            # Nodes here are SIGKILLed and restarted: Fast DDS 2.14's shared-memory transport
+            # may then never deliver to the restarted process (eProsima/Fast-DDS#5053), so
+            # the graph uses UDP only, as a rig that restarts crashed nodes should.
+            env = dict(os.environ, FASTDDS_BUILTIN_TRANSPORTS='UDPv4')
+            with Graph(claim.domain_id, tmp_path_factory.mktemp('fault_graph_logs'),
+                       env=env) as graph:
                 t0 = time.monotonic()
                 graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')])
                 probe = Probe(ctx, executor)
@@ -565,7 +570,7 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         detect = LVDT['stuck_time_s'] if mode == 'stuck' else 0.0
         bound = detect + EST['invalid_timeout_s'] + SLACK_S
         rig.spin(max(0.3, (t_set - time.time_ns()) / NS + bound + 0.3))
-        ctrl_after = p.latest('lqr_controller')
+        ctrl_after = rig.fresh_status('lqr_controller')
         answered = int(ctrl_after.values['invalid']) - int(ctrl_before.values['invalid'])
         rx_clear, t_clear = time.monotonic(), time.time_ns()
         rig.set_rig(**{f'fault_{side}__mode': 'none'})
@@ -642,7 +647,7 @@ def test_lvdt_spikes_are_rejected_and_never_drive_the_motor(rig: Loop, tmp_path:
     rec = rig.start_recorder(tmp_path / 'bag', topics)
     baseline = command_bound(rig, 2.0)
     driver = 'lvdt_driver: right'
-    before, ctrl_before = p.latest(driver), p.latest('lqr_controller')
+    before, ctrl_before = p.latest(driver), rig.fresh_status('lqr_controller')
     assert before is not None and ctrl_before is not None
     rx_set, t_set = time.monotonic(), time.time_ns()
     rig.set_rig(fault_right__mode='spike')
