@@ -960,7 +960,9 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     aborted = next(d for d in p.progress if d.rx > rx0 and d.values.get('state') == 'aborted')
     assert aborted.level == ERROR
     assert f'beyond the limit {limit_deg:g} deg' in aborted.values['reason']
-    rig.said('fvi_sweep', rx0, ERROR, 'sweep aborted')
+    # 'sweep aborted: ...' while ramping, then 'excitation at zero after abort: ...'
+    abort_said = ('sweep aborted', 'excitation at zero after abort')
+    rig.said('fvi_sweep', rx0, ERROR, abort_said)
     rig.graph.stop_node(proc)
     truth = p.truth_array(t0)
     t, d, roll = truth[:, 0], truth[:, 4], truth[:, 3]
@@ -1005,7 +1007,7 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     assert sent and sent[-1][1] == 0.0
     tail = [abs(u) for s, u in sent if s >= t[start]]
     assert all(b <= a + 1e-12 for a, b in zip(tail, tail[1:]))
-    assert any(n == 'fvi_sweep' and lv == ERROR and 'sweep aborted' in m
+    assert any(n == 'fvi_sweep' and lv == ERROR and m.startswith(abort_said)
                for n, lv, m in bag_diags(bag))
     assert (Path(aborted.values['output']) / 'report.md').is_file()
     rig.wait_running()
