@@ -122,12 +122,13 @@ def _progress(msg: str) -> None:
 def start_graph(graph: Graph, rtf: float) -> None:
     """Start the five node processes with their config files."""
     sim_time = rtf != 1.0
-    common = {'use_sim_time': sim_time}
+    common = {'use_sim_time': sim_time, **_sim_executor(rtf)}
     # In sim time the rig runs in lock step with the controller: it waits for the command of
     # each sample, so the graph's latency does not grow with the speed-up.
     graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
                 params={'publish_clock': sim_time, 'real_time_factor': rtf,
-                        'lockstep': sim_time, 'lockstep_timeout_s': 2.0})
+                        'lockstep': sim_time, 'lockstep_timeout_s': 2.0,
+                        **_sim_executor(rtf)})
     for side in ('left', 'right'):
         graph.start('lvdt_driver', name=f'lvdt_{side}',
                     params_files=[config_path('lvdt_driver.yaml')],
@@ -137,9 +138,17 @@ def start_graph(graph: Graph, rtf: float) -> None:
                 params={**common, 'autostart': True, 'mode': 'passive'})
 
 
+def _sim_executor(rtf: float) -> dict[str, object]:
+    """In sim time the loop's nodes spin the single-threaded executor. On the events
+    executor the lock-stepped loop runs so much faster that sim time outruns what the
+    single-threaded ``fvi_sweep`` can take in of ``sim/truth``, and the sweep aborts ('roll
+    measurement lost'). Real time keeps the nodes' default."""
+    return {'executor': 'single'} if rtf != 1.0 else {}
+
+
 def start_estimator(graph: Graph, rtf: float, model_file: str | None) -> None:
     """Start roll_estimator (on ``model_file`` if given, else its configured model)."""
-    params: dict[str, object] = {'use_sim_time': rtf != 1.0}
+    params: dict[str, object] = {'use_sim_time': rtf != 1.0, **_sim_executor(rtf)}
     if model_file is not None:
         params['model_file'] = model_file
     graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
