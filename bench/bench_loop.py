@@ -44,7 +44,7 @@ from rclpy.context import Context
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, TimeReference
 
-from his_control.ros.graph import Graph, free_domain_id
+from his_control.ros.graph import Graph, NodeProcess, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
 from his_control.ros.runner import make_executor
 
@@ -113,12 +113,13 @@ def start_variant(variant: str, rate: float, graph: Graph, work: Path,
         executor = 'events' if variant == 'baseline-events' else 'single'
         pids = {}
         for role in ('ctrl', 'join', 'left', 'right', 'source'):
-            log = open(graph.log_dir / f'pingpong_{role}.log', 'wb')  # noqa: SIM115
+            log_path = graph.log_dir / f'pingpong_{role}.log'
+            log = open(log_path, 'wb')  # noqa: SIM115 (closed by graph.stop())
             popen = subprocess.Popen(
                 [sys.executable, str(PINGPONG), role, '--rate', str(rate),
                  '--executor', executor], stdout=log, stderr=subprocess.STDOUT,
                 env=graph.env, start_new_session=True)
-            graph.nodes.append(_Proc(role, popen, log))
+            graph.nodes.append(NodeProcess(role, popen, log_path, log))
             pids[role] = popen.pid
         return pids
     executor = 'single' if variant == 'after-single' else None
@@ -139,23 +140,6 @@ def start_variant(variant: str, rate: float, graph: Graph, work: Path,
                            params_files=[_config(variant, work, before_ref, cfg), params])
         pids[name] = proc.popen.pid
     return pids
-
-
-class _Proc:
-    """A non-node process in a Graph's list, so that Graph.stop() stops it too."""
-
-    def __init__(self, name: str, popen: subprocess.Popen[bytes], log: object) -> None:
-        self.name, self.popen, self.log_file = name, popen, log
-        self.log_path = Path(getattr(log, 'name', ''))
-
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def log_tail(self, lines: int = 20) -> str:
-        try:
-            return '\n'.join(self.log_path.read_text(errors='replace').splitlines()[-lines:])
-        except OSError:
-            return ''
 
 
 def _config(variant: str, work: Path, before_ref: str, name: str) -> Path:

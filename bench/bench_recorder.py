@@ -31,19 +31,13 @@ from his_control.analysis.drop_report import analyse
 from his_control.recording.bag_reader import read_bag
 from his_control.ros.graph import Graph, free_domain_id
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from procstat import cpu_seconds  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 REFERENCE = ROOT / 'bags' / 'reference'
 QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                  reliability=ReliabilityPolicy.RELIABLE)
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process (Linux /proc)."""
-    try:
-        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    except OSError:
-        return float('nan')
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def record_at(rate: float, seconds: float, n_topics: int, work: Path,
@@ -67,7 +61,7 @@ def record_at(rate: float, seconds: float, n_topics: int, work: Path,
                 graph.check_alive()
                 time.sleep(0.02)
             time.sleep(0.3)
-            cpu0 = _cpu_s(rec.popen.pid)
+            cpu0 = cpu_seconds(rec.popen.pid)
             msg = JointState(name=['roll', 'his_piston'], position=[0.0, 0.0],
                              velocity=[0.0, 0.0], effort=[0.0, 0.0])
             per_tick = max(1, round(rate / 1000.0))        # batches at up to 1 kHz
@@ -85,7 +79,7 @@ def record_at(rate: float, seconds: float, n_topics: int, work: Path,
                     k += 1
             pub_s = time.monotonic() - start
             time.sleep(1.0)
-            cpu1 = _cpu_s(rec.popen.pid)
+            cpu1 = cpu_seconds(rec.popen.pid)
         log = rec.log_path.read_text()
     finally:
         node.destroy_node()

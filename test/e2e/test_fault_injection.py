@@ -380,6 +380,15 @@ class Loop:
             return False
         return any(r[1] != 0.0 for r in p.truth[-2 * HOLD:])
 
+    def restart(self, who: str, start: Callable[[], None]) -> None:
+        """Reset the rig, start a new ``who`` and wait for the loop to drive the motor."""
+        self.call(self.probe.reset, 'reset')
+        t0 = time.monotonic()
+        start()
+        self.wait_running(f'the loop to run on a new {who}', 60.0)
+        print(f'{who} restarted: the loop drives the motor again after '
+              f'{time.monotonic() - t0:.1f} s')
+
     def fresh_status(self, name: str, timeout_s: float = 5.0) -> Diag:
         """The first status of ``name`` published after now (its counts are current)."""
         rx = time.monotonic()
@@ -876,12 +885,7 @@ def test_estimator_killed_the_controller_watchdog_stops_the_motor(
     assert all(u == 0.0 for s, u in applied if s >= t_zero)
     assert any(n == 'lqr_controller' and lv == ERROR and m == CTRL_STALE
                for n, lv, m in bag_diags(bag))
-    rig.call(p.reset, 'reset')
-    t0 = time.monotonic()
-    rig.start_estimator()
-    rig.wait_running('the loop to run on a new estimator', 60.0)
-    print(f'estimator restarted: the loop drives the motor again after '
-          f'{time.monotonic() - t0:.1f} s')
+    rig.restart('estimator', rig.start_estimator)
 
 
 def test_controller_killed_the_rig_command_timeout_stops_the_motor(
@@ -929,12 +933,7 @@ def test_controller_killed_the_rig_command_timeout_stops_the_motor(
     assert any(u != 0.0 for s, u in applied if last_cmd < s < t_zero)
     assert any(n == 'sim_rig: rig' and lv == WARN and m == RIG_TIMEOUT
                for n, lv, m in bag_diags(bag))
-    rig.call(p.reset, 'reset')
-    t0 = time.monotonic()
-    rig.start_controller()
-    rig.wait_running('the loop to run on a new controller', 60.0)
-    print(f'controller restarted: the loop drives the motor again after '
-          f'{time.monotonic() - t0:.1f} s')
+    rig.restart('controller', rig.start_controller)
 
 
 # --- 4. a sweep beyond the roll limit --------------------------------------------------------
