@@ -15,3 +15,8 @@ class ModelError(HisControlError, ValueError):
 
 class SampleError(HisControlError, ValueError):
     """A sensor sample or a command is not usable (NaN, infinite, out of range, stale)."""
+
+
+class MessageError(HisControlError, ValueError):
+    """A received message is malformed: joint names missing or duplicated, arrays whose
+    lengths do not match the names, empty arrays, non-finite values, a wrong frame."""

@@ -33,6 +33,7 @@ from his_control.core.lti import (FloatArray, StateSpace, TransferFunction, obse
 from his_control.core.lvdt import (LvdtFaultParams, LvdtSensorSim, LvdtSimParams,
                                    displacements)
 from his_control.core.params import Params, nested, param
+from his_control.core.stamp_gate import StampGate
 
 NS = 1_000_000_000
 
@@ -111,6 +112,9 @@ class SimRigParams(Params):
                            'runs faster than real time without the graph\'s latency)')
     lockstep_timeout_s: float = param(0.1, 'lockstep: wall time to wait for the command, '
                                       'then step on and count a miss', lo=1e-3, hi=10.0)
+    future_stamp_tolerance_s: float = param(0.02, 'a command or disturbance stamped more '
+                                            'than this ahead of the rig\'s clock is refused',
+                                            lo=0.0, hi=1.0)
     actuator: ActuatorParams = nested(ActuatorParams)
     circuit: CircuitParams = nested(CircuitParams)
     lvdt: LvdtSimParams = nested(LvdtSimParams)
@@ -137,36 +141,46 @@ class SimRigParams(Params):
 
 
 class CommandGate:
-    """Holds the last good command; refuses non-finite or stale ones; times out to zero."""
+    """Holds the last good command; refuses non-finite, unstamped, future, stale or
+    out-of-order ones (:class:`StampGate`); times out to zero.
 
-    def __init__(self, timeout_s: float) -> None:
+    A command is in force from ``min(stamp, receipt)`` for ``timeout_s``: one stamped ahead
+    (within the gate's tolerance) is never held longer than the timeout after its receipt.
+    """
+
+    def __init__(self, timeout_s: float, future_tolerance_s: float = 0.02) -> None:
         self.timeout_ns = int(timeout_s * NS)
+        self.gate = StampGate(future_tolerance_s, max_age_s=timeout_s, monotonic=True)
         self.value = 0.0
-        self.stamp_ns: int | None = None
-        self.rejected = 0
+        self.stamp_ns: int | None = None      # the stamp of the command in force
+        self.held_from_ns: int | None = None  # its timeout runs from here
+        self.non_finite = 0
         self.timed_out = False
+
+    @property
+    def rejected(self) -> int:
+        """Commands refused, for any reason."""
+        return self.non_finite + self.gate.refused
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Refusals by reason: ``non_finite`` and the stamp gate's."""
+        return {'non_finite': self.non_finite, **self.gate.counts}
 
     def offer(self, value: float, stamp_ns: int, now_ns: int) -> None:
         """Accept ``value`` stamped ``stamp_ns`` at ``now_ns``, or raise SampleError."""
         if not math.isfinite(value):
-            self.rejected += 1
+            self.non_finite += 1
             raise SampleError(f'non-finite value {value}')
-        if stamp_ns <= 0:
-            self.rejected += 1
-            raise SampleError('unstamped (stamp 0)')
-        if now_ns - stamp_ns > self.timeout_ns:
-            self.rejected += 1
-            raise SampleError(f'stale: {(now_ns - stamp_ns) / 1e9:.3f} s old')
-        if self.stamp_ns is not None and stamp_ns < self.stamp_ns:
-            self.rejected += 1
-            raise SampleError('older than the command in force')
+        held_from = self.gate.check(stamp_ns, now_ns)
         self.value = value
         self.stamp_ns = stamp_ns
+        self.held_from_ns = held_from
 
     def current(self, now_ns: int) -> float:
-        """The command in force at ``now_ns``: zero once the last one is older than timeout."""
-        if self.stamp_ns is None or now_ns - self.stamp_ns > self.timeout_ns:
-            self.timed_out = self.stamp_ns is not None
+        """The command in force at ``now_ns``: zero once it is older than the timeout."""
+        if self.held_from_ns is None or now_ns - self.held_from_ns > self.timeout_ns:
+            self.timed_out = self.held_from_ns is not None
             return 0.0
         self.timed_out = False
         return self.value
@@ -175,6 +189,8 @@ class CommandGate:
         """Forget the command in force (reset)."""
         self.value = 0.0
         self.stamp_ns = None
+        self.held_from_ns = None
+        self.gate.clear()
         self.timed_out = False
 
 
@@ -275,8 +291,9 @@ class RigSimulator:
         # Roll rate = C_p (A_p x_p + B_p w): exact for strictly proper plants.
         self._rate_row = (plant_ss.C @ plant_ss.A)[0]
         self._rate_d = float((plant_ss.C @ plant_ss.B)[0, 0])
-        self.command_gate = CommandGate(params.actuator.command_timeout_s)
-        self.disturbance_gate = CommandGate(params.disturbance_timeout_s)
+        tol = params.future_stamp_tolerance_s
+        self.command_gate = CommandGate(params.actuator.command_timeout_s, tol)
+        self.disturbance_gate = CommandGate(params.disturbance_timeout_s, tol)
         self.drop_moment_nm = self.resolve_drop_moment(params.drop)
         self.t_ns = start_ns
         self.reset()
@@ -337,13 +354,21 @@ class RigSimulator:
         """True from the drop instant on (the step applied, or the frame let go)."""
         return self.drop_start_ns is not None and self.t_ns >= self.drop_start_ns
 
-    def offer_command(self, speed_rad_s: float, stamp_ns: int) -> None:
-        """A motor speed command; SampleError (and ignored) when non-finite or stale."""
-        self.command_gate.offer(speed_rad_s, stamp_ns, self.t_ns)
+    def offer_command(self, speed_rad_s: float, stamp_ns: int,
+                      receipt_ns: int | None = None) -> None:
+        """A motor speed command; SampleError (and ignored) when non-finite, unstamped,
+        stamped ahead of the rig's clock, stale or older than the one in force.
 
-    def offer_disturbance(self, moment_nm: float, stamp_ns: int) -> None:
-        """A roll actuator moment; SampleError (and ignored) when non-finite or stale."""
-        self.disturbance_gate.offer(moment_nm, stamp_ns, self.t_ns)
+        The rig's clock is its time ``t_ns``, or ``receipt_ns`` when later (real time: the
+        node clock at receipt, which the stepped time trails by up to a sample)."""
+        now = self.t_ns if receipt_ns is None else max(self.t_ns, receipt_ns)
+        self.command_gate.offer(speed_rad_s, stamp_ns, now)
+
+    def offer_disturbance(self, moment_nm: float, stamp_ns: int,
+                          receipt_ns: int | None = None) -> None:
+        """A roll actuator moment; refused (SampleError) as :meth:`offer_command`."""
+        now = self.t_ns if receipt_ns is None else max(self.t_ns, receipt_ns)
+        self.disturbance_gate.offer(moment_nm, stamp_ns, now)
 
     def step(self, n_steps: int = 1) -> None:
         """Advance ``n_steps`` physics steps with the commands in force."""

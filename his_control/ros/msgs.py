@@ -1,9 +1,19 @@
-"""Message conversion shared by the nodes (stamps, joint states, diagnostics, QoS)."""
+"""Message conversion shared by the nodes (stamps, joint states, diagnostics, QoS).
+
+Every subscription callback reads its message through the checked helpers here
+(:func:`joint_values`, :func:`vector_x`, :func:`point_z`, :func:`torque_x`): a malformed
+message (joint names missing or duplicated, arrays whose lengths do not match the names, an
+empty array where a value is read, a non-finite number anywhere, a frame other than the one
+expected) raises the one project error :class:`MessageError`, which the callback counts and
+logs (throttled) and otherwise ignores. An empty ``frame_id`` is accepted (a bridge that sets
+none); any other frame than the expected one is not.
+"""
 from __future__ import annotations
 
 import importlib
+import math
 from array import array
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -11,6 +21,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from sensor_msgs.msg import JointState
 
+from his_control.core.errors import MessageError
 from his_control.recording.schemas import SchemaError
 
 NS = 1_000_000_000
@@ -55,15 +66,82 @@ def joint_state(t_ns: int, names: Sequence[str], position: Sequence[float],
     return msg
 
 
+def _finite(values: Iterable[float], what: str) -> None:
+    if not all(map(math.isfinite, values)):
+        raise MessageError(f'non-finite value in {what}')
+
+
+def check_frame(header: Any, frame: str | None) -> None:
+    """MessageError when ``header.frame_id`` is set and is not ``frame`` (None: any)."""
+    if frame is not None and header.frame_id and header.frame_id != frame:
+        raise MessageError(f'frame {header.frame_id!r}, expected {frame!r}')
+
+
+_JOINT_FIELDS = ('position', 'velocity', 'effort')
+
+
+def joint_values(msg: JointState, joints: Sequence[str], field: str,
+                 frame: str | None = None) -> list[float]:
+    """The ``field`` ('position', 'velocity' or 'effort') of each of ``joints`` in ``msg``.
+
+    MessageError for a malformed message: no names, a name twice, a wanted joint missing,
+    the read array empty or not as long as the names, another array neither empty nor as
+    long, a non-finite value in any array, a frame other than ``frame``.
+    """
+    names = msg.name
+    n = len(names)
+    if n == 0:
+        raise MessageError('no joint names')
+    index = {name: i for i, name in enumerate(names)}
+    if len(index) != n:
+        raise MessageError(f'joint names repeated: {list(names)[:8]}')
+    for name in _JOINT_FIELDS:
+        values = getattr(msg, name)
+        if len(values) != n and (len(values) != 0 or name == field):
+            raise MessageError(f'{len(values)} {name} value(s) for {n} joint name(s)')
+        _finite(values, name)
+    check_frame(msg.header, frame)
+    values = getattr(msg, field)
+    try:
+        return [float(values[index[j]]) for j in joints]
+    except KeyError as exc:
+        raise MessageError(f'no joint {exc.args[0]!r} in {list(names)[:8]}') from None
+
+
+def joint_value(msg: JointState, joint: str, field: str, frame: str | None = None) -> float:
+    """The ``field`` of ``joint`` in ``msg``; MessageError as :func:`joint_values`."""
+    return joint_values(msg, (joint,), field, frame)[0]
+
+
 def joint_velocity(msg: JointState, joint: str) -> float:
-    """The velocity of ``joint`` in ``msg`` (the only entry if names are empty); KeyError."""
-    if msg.name:
-        index = list(msg.name).index(joint)
-    elif len(msg.velocity) == 1:
-        index = 0
-    else:
-        raise KeyError(joint)
-    return float(msg.velocity[index])
+    """The velocity of ``joint`` in ``msg``; MessageError as :func:`joint_values`."""
+    return joint_values(msg, (joint,), 'velocity')[0]
+
+
+def vector_x(msg: Any, frame: str | None = None) -> float:
+    """``vector.x`` of a Vector3Stamped; MessageError for a non-finite component or a frame
+    other than ``frame``."""
+    v = msg.vector
+    _finite((v.x, v.y, v.z), 'vector')
+    check_frame(msg.header, frame)
+    return float(v.x)
+
+
+def point_z(msg: Any, frame: str | None = None) -> float:
+    """``point.z`` of a PointStamped; MessageError as :func:`vector_x`."""
+    pt = msg.point
+    _finite((pt.x, pt.y, pt.z), 'point')
+    check_frame(msg.header, frame)
+    return float(pt.z)
+
+
+def torque_x(msg: Any, frame: str | None = None) -> float:
+    """``wrench.torque.x`` of a WrenchStamped; MessageError as :func:`vector_x` (any of the
+    six components)."""
+    f, t = msg.wrench.force, msg.wrench.torque
+    _finite((f.x, f.y, f.z, t.x, t.y, t.z), 'wrench')
+    check_frame(msg.header, frame)
+    return float(t.x)
 
 
 def diag_status(name: str, hardware_id: str, level: bytes, message: str,

@@ -18,13 +18,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure, JointState
 from std_srvs.srv import Trigger
 
-from his_control.core.errors import ConfigError, HisControlError, SampleError
+from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.model_io import load_model
 from his_control.core.params import to_flat
 from his_control.core.rig import NS, RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
 from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, diag_status,
-                                  joint_state, joint_velocity, ns_to_stamp, stamp_to_ns)
+                                  joint_state, joint_velocity, ns_to_stamp, stamp_to_ns,
+                                  torque_x)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -74,6 +75,7 @@ class SimRigNode(Node):
         self._overruns = 0
         self._published = 0
         self._lockstep_misses = 0
+        self._malformed = 0
         self._waiting_since = 0
         self._last_error = ''
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -104,16 +106,27 @@ class SimRigNode(Node):
         self.rig.drop_moment_nm = self.rig.resolve_drop_moment(new.drop)
 
     # --- inputs ---------------------------------------------------------------------------
+    def _receipt_ns(self) -> int | None:
+        """The rig's clock at receipt: its own time in sim time, else the node clock."""
+        return None if self.pub_clock is not None else self.get_clock().now().nanoseconds
+
     def _on_command(self, msg: JointState) -> None:
         try:
             self.rig.offer_command(joint_velocity(msg, 'his_motor'),
-                                   stamp_to_ns(msg.header.stamp))
-        except (SampleError, KeyError, IndexError) as exc:
+                                   stamp_to_ns(msg.header.stamp), self._receipt_ns())
+        except MessageError as exc:
+            self._malformed += 1
+            self._refuse('speed command', exc)
+        except SampleError as exc:
             self._refuse('speed command', exc)
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
-            self.rig.offer_disturbance(float(msg.wrench.torque.x), stamp_to_ns(msg.header.stamp))
+            self.rig.offer_disturbance(torque_x(msg, 'roll_actuator'),
+                                       stamp_to_ns(msg.header.stamp), self._receipt_ns())
+        except MessageError as exc:
+            self._malformed += 1
+            self._refuse('roll moment', exc)
         except SampleError as exc:
             self._refuse('roll moment', exc)
 
@@ -230,8 +243,12 @@ class SimRigNode(Node):
             'overruns': self._overruns,
             'lockstep_misses': self._lockstep_misses,
             'commands_rejected': gate.rejected,
+            **{f'commands_rejected_{k}': v for k, v in gate.counts.items()},
             'command_timed_out': gate.timed_out,
             'disturbances_rejected': self.rig.disturbance_gate.rejected,
+            **{f'disturbances_rejected_{k}': v
+               for k, v in self.rig.disturbance_gate.counts.items()},
+            'malformed_messages': self._malformed,
             'fault_left': p.fault_left.mode,
             'fault_right': p.fault_right.mode,
         }))
