@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 
 from his_control.core.closed_loop import ChainParams, ControlChain
 from his_control.core.controller import LqrControllerParams
@@ -32,7 +31,7 @@ from his_control.core.errors import HisControlError
 from his_control.core.estimator import RollEstimate, RollEstimatorParams
 from his_control.core.lti import FloatArray, TransferFunction
 from his_control.core.lvdt_driver import LvdtDriverParams
-from his_control.core.model_io import load_model, model_from_mapping
+from his_control.core.model_io import load_model, model_from_text
 from his_control.core.params import flat_fields, from_flat, load_node_yaml
 from his_control.recording.bag_reader import Bag, BagDecodeError
 from his_control.resources import config_path
@@ -136,7 +135,7 @@ def chain_params_of(bag: Bag) -> tuple[ChainParams, TransferFunction, str]:
     model_file = params.estimator.model_file
     text = bag.context.models.get(str(model_file))
     if text is not None:
-        plant = model_from_mapping(yaml.safe_load(text), f'{bag.path}: model {model_file}')
+        plant = model_from_text(text, f'{bag.path}: model {model_file}')
         model_source = 'model in the bag'
     else:
         plant = load_model(config_path(model_file))

@@ -23,7 +23,7 @@ import yaml
 
 from his_control.core.errors import ModelError
 from his_control.core.lti import TransferFunction
-from his_control.core.params import yaml_reason
+from his_control.core.yaml_io import YamlError, load_yaml_file, load_yaml_text
 
 #: Input units and their size in N·m.
 INPUT_UNITS: dict[str, float] = {'N*m': 1.0, 'kN*m': 1000.0}
@@ -73,30 +73,56 @@ def model_from_mapping(doc: Any, source: str = 'model') -> PlantModel:
         value = doc[key]
         if not isinstance(value, list) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ModelError(f'{source}: {key} must be a list of numbers, got {value!r}')
+            raise ModelError(f'{source}: {key} must be a list of numbers, got '
+                             f'{describe(value)}')
     try:
         tf = TransferFunction.from_coefficients(doc['num'], doc['den'])
     except ModelError as exc:
         raise ModelError(f'{source}: {exc}') from None
+    for key, table in (('input_unit', INPUT_UNITS), ('output_unit', OUTPUT_UNITS)):
+        if not isinstance(doc[key], str) or doc[key] not in table:
+            raise ModelError(f'{source}: {key} {describe(doc[key])} unknown; use one of '
+                             f'{", ".join(table)}')
     extra = {k: v for k, v in doc.items() if k not in _REQUIRED}
     try:
-        return PlantModel(tf, str(doc['input_unit']), str(doc['output_unit']), extra)
+        return PlantModel(tf, doc['input_unit'], doc['output_unit'], extra)
     except ModelError as exc:
         raise ModelError(f'{source}: {exc}') from None
 
 
+def describe(value: Any) -> str:
+    """A short description of a parsed value for a refusal: never the value itself when
+    it could be long (a refusal must not echo a hostile document)."""
+    if isinstance(value, (list, tuple)):
+        kinds = sorted({type(v).__name__ for v in value})
+        return f'a list of {len(value)} item(s) ({", ".join(kinds) or "empty"})'
+    if isinstance(value, Mapping):
+        return f'a mapping of {len(value)} key(s)'
+    text = repr(value)
+    return text if len(text) <= 40 else f'{type(value).__name__} of {len(text)} characters'
+
+
 def load_model(path: str | Path) -> PlantModel:
-    """Read a model file; a missing, unreadable or malformed file raises ModelError."""
+    """Read a model file; a missing, unreadable or malformed file raises ModelError.
+
+    Read with the bounded loader (:mod:`his_control.core.yaml_io`): size, alias expansion
+    and nesting are limited, and no refusal echoes the file.
+    """
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ModelError(f'cannot read model file {path}: {exc.strerror}') from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ModelError(f'model file {path} is not valid YAML: {yaml_reason(exc)}') from None
+        doc = load_yaml_file(path)
+    except YamlError as exc:
+        raise ModelError(f'cannot read model file {path}: {exc}') from None
     return model_from_mapping(doc, str(path))
+
+
+def model_from_text(text: str | bytes, source: str = 'model') -> PlantModel:
+    """A model from the text of a model file (one stored in a bag, say); ModelError."""
+    try:
+        doc = load_yaml_text(text)
+    except YamlError as exc:
+        raise ModelError(f'{source}: {exc}') from None
+    return model_from_mapping(doc, source)
 
 
 def dump_model(model: PlantModel, path: str | Path, description: str | None = None) -> None:

@@ -13,9 +13,8 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
-import yaml
-
 from his_control.core.errors import ConfigError
+from his_control.core.yaml_io import YamlError, load_yaml_file
 
 P = TypeVar('P', bound='Params')
 
@@ -59,6 +58,15 @@ class Params:
         """Cross-field checks; subclasses raise ConfigError with the reason."""
 
 
+def _shown(value: Any) -> str:
+    """``repr(value)`` for a refusal, cut short: a refusal never echoes a long document."""
+    text = repr(value)
+    if len(text) <= 80:
+        return text
+    size = f' of {len(value)} items' if isinstance(value, (list, tuple, dict)) else ''
+    return f'{text[:60]}... ({type(value).__name__}{size})'
+
+
 def _check_field(owner: str, f: dataclasses.Field[Any], value: Any) -> Any:
     meta = f.metadata
     name = f.name
@@ -68,42 +76,42 @@ def _check_field(owner: str, f: dataclasses.Field[Any], value: Any) -> Any:
         default = f.default_factory()  # type: ignore[misc]
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ConfigError(f'{name}={value!r}: expected true or false')
+            raise ConfigError(f'{name}={_shown(value)}: expected true or false')
         return value
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f'{name}={value!r}: expected a number')
+            raise ConfigError(f'{name}={_shown(value)}: expected a number')
         value = float(value)
         if not math.isfinite(value):
-            raise ConfigError(f'{name}={value!r}: must be finite')
+            raise ConfigError(f'{name}={_shown(value)}: must be finite')
     elif isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f'{name}={value!r}: expected an integer')
+            raise ConfigError(f'{name}={_shown(value)}: expected an integer')
     elif isinstance(default, str):
         if not isinstance(value, str):
-            raise ConfigError(f'{name}={value!r}: expected a string')
+            raise ConfigError(f'{name}={_shown(value)}: expected a string')
         if meta.get('choices') and value not in meta['choices']:
             raise ConfigError(
-                f'{name}={value!r}: must be one of {", ".join(meta["choices"])}')
+                f'{name}={_shown(value)}: must be one of {", ".join(meta["choices"])}')
         return value
     elif isinstance(default, list):
         if not isinstance(value, (list, tuple)) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise ConfigError(f'{name}={value!r}: expected a list of numbers')
+            raise ConfigError(f'{name}={_shown(value)}: expected a list of numbers')
         value = [float(v) for v in value]
         if not all(math.isfinite(v) for v in value):
-            raise ConfigError(f'{name}={value!r}: every element must be finite')
+            raise ConfigError(f'{name}={_shown(value)}: every element must be finite')
         return value
     lo, hi = meta.get('lo'), meta.get('hi')
     if lo is not None:
         if meta.get('lo_open') and not value > lo:
-            raise ConfigError(f'{name}={value!r}: must be greater than {lo} '
+            raise ConfigError(f'{name}={_shown(value)}: must be greater than {lo} '
                               f'({meta["description"]})')
         if not meta.get('lo_open') and value < lo:
-            raise ConfigError(f'{name}={value!r}: must be at least {lo} '
+            raise ConfigError(f'{name}={_shown(value)}: must be at least {lo} '
                               f'({meta["description"]})')
     if hi is not None and value > hi:
-        raise ConfigError(f'{name}={value!r}: must be at most {hi} ({meta["description"]})')
+        raise ConfigError(f'{name}={_shown(value)}: must be at most {hi} ({meta["description"]})')
     return value
 
 
@@ -140,7 +148,11 @@ def from_flat(cls: type[P], values: Mapping[str, Any], prefix: str = '',
     known = flat_fields(cls, prefix)
     unknown = sorted(k for k in values if k.startswith(prefix) and k not in known)
     if unknown:
-        raise ConfigError(f'unknown parameter(s) {", ".join(unknown)} for {cls.__name__}; '
+        shown = ', '.join(_shown(k)[1:-1] if isinstance(k, str) else _shown(k)
+                          for k in unknown[:10])
+        if len(unknown) > 10:
+            shown += f' and {len(unknown) - 10} more'
+        raise ConfigError(f'unknown parameter(s) {shown} for {cls.__name__}; '
                           f'known: {", ".join(sorted(known))}')
     return _build(cls, values, prefix, base)
 
@@ -175,16 +187,6 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
-def yaml_reason(exc: Exception) -> str:
-    """One line for a YAML or OS error: where (line, column) and what."""
-    if isinstance(exc, OSError):
-        return exc.strerror or type(exc).__name__
-    mark = getattr(exc, 'problem_mark', None)
-    problem = getattr(exc, 'problem', None) or ' '.join(str(exc).split())
-    where = f'line {mark.line + 1}, column {mark.column + 1}: ' if mark is not None else ''
-    return f'{where}{problem}'
-
-
 def load_node_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
     """Read the ``ros__parameters`` of ``node_name`` from a ROS 2 parameter file, flattened.
 
@@ -194,9 +196,9 @@ def load_node_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f'cannot read parameter file {path}: {yaml_reason(exc)}') from None
+        doc = load_yaml_file(path)
+    except YamlError as exc:
+        raise ConfigError(f'cannot read parameter file {path}: {exc}') from None
     if not isinstance(doc, Mapping):
         raise ConfigError(f'parameter file {path}: expected a mapping of node names, got '
                           f'{type(doc).__name__}')

@@ -21,12 +21,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Callable, Collection, Iterator
 
-import yaml
 from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from his_control.core.errors import HisControlError
+from his_control.core.yaml_io import YamlError, load_yaml_file
 from his_control.recording.bag_writer import CONTEXT_RECORD, METADATA_FILE, BagContext
 
 
@@ -191,10 +191,10 @@ def _mcap_files(path: Path,
     meta_path = path / METADATA_FILE
     if meta_path.exists():
         try:
-            doc = yaml.safe_load(meta_path.read_text())
+            doc = load_yaml_file(meta_path)
             metadata = doc['rosbag2_bagfile_information']
             listed = [path / Path(p).name for p in metadata.get('relative_file_paths') or []]
-        except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as exc:
+        except (YamlError, KeyError, TypeError, AttributeError) as exc:
             damage.append(BagDamageError(f'{meta_path}: unreadable ({_one_line(exc)}); '
                                          'reading the .mcap files found instead'))
             metadata = None

@@ -10,8 +10,7 @@ import re
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
-import yaml
-
+from his_control.core.yaml_io import YamlError, load_yaml_text
 from his_control.recording.bag_reader import BagMessage
 
 
@@ -81,8 +80,8 @@ def offered_reliability_durability(qos_yaml: str) -> tuple[str, str]:
     transient local (what the recorder could have matched).
     """
     try:
-        profiles: Any = yaml.safe_load(qos_yaml) if qos_yaml else []
-    except yaml.YAMLError:
+        profiles: Any = load_yaml_text(qos_yaml) if qos_yaml else []
+    except YamlError:
         profiles = []
     if not isinstance(profiles, list) or not profiles:
         return 'reliable', 'volatile'
