@@ -20,6 +20,9 @@ fvi_sweep:
     abort_ramp_s: 0.5            # ... and the moment ramps to zero over this time
     roll_timeout_s: 0.5          # abort when no roll measurement for this long
     start_timeout_s: 10.0        # abort when no roll measurement arrives after activation
+                                 # (or fewer than min_subscribers listen)
+    min_subscribers: 1           # excite only while the moment has this many matched
+                                 # subscribers (the rig): fewer mid-sweep aborts with the ramp
     roll_topic: roll/measured    # the roll estimator's measurement
     roll_type: vector3           # vector3 (Vector3Stamped vector.x) or joint_state
     roll_joint: roll             # joint_state: the joint (sim/truth has 'roll')

@@ -102,8 +102,12 @@ class FviParams(Params):
                                 'time', lo=0.0, hi=60.0)
     roll_timeout_s: float = param(0.5, 'abort when the newest roll measurement is older than '
                                   'this', lo=1e-3, hi=60.0)
-    start_timeout_s: float = param(10.0, 'abort when no roll measurement arrives within this '
-                                   'time of the start', lo=1e-3, hi=3600.0)
+    start_timeout_s: float = param(10.0, 'abort when no roll measurement arrives, or fewer '
+                                   'than min_subscribers listen, within this time of the '
+                                   'start', lo=1e-3, hi=3600.0)
+    min_subscribers: int = param(1, 'excite only while the moment has at least this many '
+                                 'matched subscribers (the rig); fewer mid-sweep aborts with '
+                                 'the ramp (0: do not wait)', lo=0, hi=1000)
     roll_topic: str = param('roll/measured', 'topic of the measured roll')
     roll_type: str = param('vector3', 'vector3: Vector3Stamped vector.x (rad); joint_state: '
                            'JointState position of roll_joint', choices=ROLL_TYPES)
@@ -604,15 +608,32 @@ class FviSession:
         self._abort_from = 0.0
         self._last_u = 0.0
         self._peak_roll = 0.0
+        self._listeners = 0 if params.min_subscribers > 0 else None
 
     # --- driving ---------------------------------------------------------------------------
     def start(self, t_ns: int) -> None:
-        """Begin: wait for a fresh roll measurement, then excite."""
+        """Begin: wait for a fresh roll measurement and the subscribers, then excite."""
         if self.state != IDLE:
             raise ConfigError(f'the sweep cannot start from state {self.state}')
         self.start_ns = self._now = t_ns
         self.state = WAITING
-        self._emit('waiting', 'info', 'waiting for a roll measurement')
+        need = self.params.min_subscribers
+        self._emit('waiting', 'info', 'waiting for a roll measurement' + (
+            f' and {need} subscriber(s) of the moment' if need else ''))
+
+    def set_subscribers(self, count: int) -> None:
+        """How many subscribers the published moment has now (the driver's matched count).
+
+        The sweep excites only once ``min_subscribers`` listen; fewer while it excites abort
+        it (the ramp runs for whoever still listens): a rig that is gone is not identified.
+        """
+        if self._listeners is None:
+            return
+        self._listeners = int(count)
+        need = self.params.min_subscribers
+        if self.state == RUNNING and count < need:
+            self.abort(self._now, f'the moment has {count} subscriber(s), fewer than '
+                       f'min_subscribers={need}: the rig stopped listening')
 
     def abort(self, t_ns: int, reason: str, ramp: bool = True) -> None:
         """Stop exciting: ramp the moment to zero over ``abort_ramp_s`` and say why.
@@ -675,7 +696,8 @@ class FviSession:
     def _try_begin(self, t_ns: int) -> None:
         fresh = self._last_roll_ns is not None and \
             t_ns - self._last_roll_ns <= self.params.roll_timeout_s * NS
-        if fresh:
+        heard = self._listeners is None or self._listeners >= self.params.min_subscribers
+        if fresh and heard:
             self.plan_start_ns = t_ns
             self.state = RUNNING
             self._emit('started', 'info',
@@ -683,7 +705,11 @@ class FviSession:
                        f'{self.plan.duration_ns / NS:.1f} s of rig time')
         elif t_ns - (self.start_ns if self.start_ns is not None else t_ns) > \
                 self.params.start_timeout_s * NS:
-            self.abort(t_ns, f'no roll measurement on {self.params.roll_topic} within '
+            missing = [] if fresh else [f'no roll measurement on {self.params.roll_topic}']
+            if not heard:
+                missing.append(f'{self._listeners} of min_subscribers='
+                               f'{self.params.min_subscribers} subscriber(s) of the moment')
+            self.abort(t_ns, f'{" and ".join(missing)} within '
                        f'{self.params.start_timeout_s:g} s')
 
     def on_roll(self, t_ns: int, roll_rad: float) -> None:
@@ -844,6 +870,7 @@ def run_on_rig(session: FviSession, rig: RigSimulator, max_rig_s: float | None =
     t_end: int | None = None
     elapsed = 0.0
     session.start(rig.t_ns)
+    session.set_subscribers(1)      # the simulated rig listens from the start
     k = 0
     while t_end is None or rig.t_ns < t_end:
         if k % cmd_every == 0:

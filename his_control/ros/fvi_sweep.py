@@ -27,6 +27,7 @@ step, steps, frequency_hz, amplitude_nm, time_left_s, points, peak_roll_deg, rea
 from __future__ import annotations
 
 import math
+import tempfile
 from datetime import datetime
 from pathlib import Path
 
@@ -61,10 +62,25 @@ _LEVELS = {'info': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
 
 def check_configuration(p: FviParams) -> None:
     """HisControlError (one line) when configure would refuse ``p``: no excitation plan
-    fits, or the reference model file is missing or malformed."""
+    fits, the reference model file is missing or malformed, or the results could not be
+    written to ``output_dir``."""
     check_plan(p)
     if p.reference_model:
         load_model(config_path(p.reference_model))
+    check_output_dir(p.output_dir)
+
+
+def check_output_dir(path: str) -> None:
+    """ConfigError unless ``path`` is (or can be made) a folder this process can write a
+    file in: a sweep's results are written at its end, too late to learn that they cannot."""
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix='.fvi_write_check_'):
+            pass
+    except OSError as exc:
+        raise ConfigError(f'output_dir={path!r} cannot be written: '
+                          f'{exc.strerror or exc}') from None
 
 
 def _joint_value(msg: JointState, joint: str, field: str) -> float:
@@ -105,6 +121,7 @@ class FviSweepNode(LifecycleNode):
             plan = build_plan(p)
             self.reference = load_model(config_path(p.reference_model)) \
                 if p.reference_model else None
+            check_output_dir(p.output_dir)
         except HisControlError as exc:
             self.get_logger().error(f'configure refused: {exc}')
             return TransitionCallbackReturn.FAILURE
@@ -240,6 +257,10 @@ class FviSweepNode(LifecycleNode):
             return  # sim time: no /clock yet
         if s.state == 'idle':
             s.start(now)
+        if self._pub_moment is not None:
+            # The rig (and whoever else must hear the sweep) matched before the first
+            # non-zero moment; one gone mid-sweep aborts it with the ramp.
+            s.set_subscribers(self._pub_moment.get_subscription_count())
         was_finished = s.finished
         u = s.command(now)
         if not was_finished:

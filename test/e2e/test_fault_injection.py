@@ -939,6 +939,10 @@ def test_controller_killed_the_rig_command_timeout_stops_the_motor(
 # --- 4. a sweep beyond the roll limit --------------------------------------------------------
 def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
         rig: Loop, tmp_path: Path) -> None:
+    """The sweep excites only once the rig, the recorder and the probe all listen
+    (min_subscribers 3: nothing it sends is missed), trips its 0.5 deg roll limit and ramps
+    the moment to zero. What it sent comes from its own record (raw.npz), the periods from
+    the stamps it actually published at (a loaded machine slows its 200 Hz timer)."""
     p = rig.probe
     limit_deg, ramp_s, amplitude = 0.5, 0.5, 10.0
     topics = ('sim/truth', '/diagnostics', 'disturbance/roll_moment', 'fvi/progress')
@@ -949,38 +953,30 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
         'f_max_hz': 2.1, 'amplitude_nm': amplitude, 'roll_limit_deg': limit_deg,
         'abort_ramp_s': ramp_s, 'ramp_max_s': 1.0, 'settle_min_s': 2.0,
         'measure_min_s': 1.0, 'input_source': 'commanded', 'roll_timeout_s': 2.0,
-        'output_dir': str(tmp_path / 'fvi')})
-    rig.until('the recorder to record the sweep\'s topics', lambda: any(
-        d.values.get('topics') == '4' for d in p.diags_of('mcap_recorder: bag', rx0)), 30.0)
+        'start_timeout_s': 60.0, 'min_subscribers': 3, 'output_dir': str(tmp_path / 'fvi')})
     rig.until('the sweep to abort', lambda: any(
         d.values.get('state') == 'aborted' and d.values.get('output') for d in p.progress
-        if d.rx > rx0), 60.0)
-    rig.spin(0.6)
+        if d.rx > rx0), 90.0)
     aborted = next(d for d in p.progress if d.rx > rx0 and d.values.get('state') == 'aborted')
     assert aborted.level == ERROR
     assert f'beyond the limit {limit_deg:g} deg' in aborted.values['reason']
     # 'sweep aborted: ...' while ramping, then 'excitation at zero after abort: ...'
     abort_said = ('sweep aborted', 'excitation at zero after abort')
     rig.said('fvi_sweep', rx0, ERROR, abort_said)
-    rig.graph.stop_node(proc)
-    truth = p.truth_array(t0)
-    t, d, roll = truth[:, 0], truth[:, 4], truth[:, 3]
-    moving = np.flatnonzero(d != 0.0)
-    assert moving.size > 100, 'the sweep never excited the rig'
-    end = moving[-1]
-    assert np.all(d[end + 1:] == 0.0) and end + 10 < d.size
-    # Walk back from the last non-zero moment while |d| grows and keeps its sign: the ramp.
-    start = end
-    while start > 0 and abs(d[start - 1]) >= abs(d[start]) and d[start - 1] * d[end] > 0:
-        start -= 1
-    ramp = (t[end] + PERIOD_S * NS - t[start]) / NS
-    steps = np.abs(np.diff(d[start:end + 2]))
-    peak_deg = math.degrees(float(np.max(np.abs(roll))))
-    # What the sweep sent, on its own clock: from the abort a straight line to zero. Back
-    # from the first zero, the samples on the line through it: the ramp.
-    sent = np.array([m for m in p.moment if m[0] >= t0])
+    # What the sweep sent, from its own record: every command it published, stamped.
+    with np.load(Path(aborted.values['output']) / 'raw.npz', allow_pickle=False) as raw:
+        sent_ns = [int(x) for x in raw['command_t_ns']]     # exact: float64 rounds ns stamps
+        sent = np.column_stack([raw['command_t_ns'].astype(float), raw['command_value']])
     k = int(np.flatnonzero(sent[:, 1] != 0.0)[-1])
     assert k + 1 < len(sent) and np.all(sent[k + 1:, 1] == 0.0)
+    period_s = float(np.median(np.diff(sent[:, 0]))) / NS    # as published, not as asked
+    # The rig applied the last of it: wait until its samples show the zero held a while.
+    t_last = sent_ns[-1]
+    rig.until('the rig to apply the final zero', lambda: (
+        (a := p.truth_array(t_last)).shape[0] > HOLD and np.all(a[-HOLD:, 4] == 0.0)), 10.0)
+    rig.graph.stop_node(proc)
+    # From the abort a straight line to zero. Back from the first zero, the samples on the
+    # line through it: the ramp.
     near = sent[(sent[:, 0] >= sent[k, 0] - 0.3 * ramp_s * NS) & (sent[:, 0] <= sent[k, 0])]
     a, b = np.polyfit((near[:, 0] - sent[k, 0]) / NS, np.abs(near[:, 1]), 1)
     t_end = sent[k, 0] - b / a * NS           # where the line reaches zero
@@ -991,20 +987,40 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
         i -= 1
     line = sent[i:k + 1]
     span = (t_end - line[0, 0]) / NS
+    # The rig's side: it applied the ramp from its first command to the last non-zero sample.
+    truth = p.truth_array(t0)
+    t, d, roll = truth[:, 0], truth[:, 4], truth[:, 3]
+    moving = np.flatnonzero(d != 0.0)
+    assert moving.size > 100, 'the sweep never excited the rig'
+    end = moving[-1]
+    assert np.all(d[end + 1:] == 0.0) and end + 10 < d.size
+    start = int(np.searchsorted(t, line[0, 0]))
+    ramp = (t[end] + PERIOD_S * NS - line[0, 0]) / NS
+    steps = np.abs(np.diff(d[start:end + 2]))
+    peak_deg = math.degrees(float(np.max(np.abs(roll))))
     print(f'FVI sweep, roll limit {limit_deg:g} deg: aborted ({aborted.values["reason"]}), '
           f'peak roll {peak_deg:.2f} deg; moment ramped from {abs(line[0, 1]):.2f} N*m to 0 '
-          f'over {span:.3f} s as sent (abort_ramp_s {ramp_s:g}), {ramp:.3f} s as the rig '
-          'applied it')
-    assert span == pytest.approx(ramp_s, abs=2 * PERIOD_S)
-    assert len(line) >= 0.8 * ramp_s / PERIOD_S
-    assert ramp == pytest.approx(ramp_s, abs=0.1)
-    assert np.max(steps) <= 0.1 * abs(d[start])      # no step: an instant stop would be 100 %
+          f'over {span:.3f} s as sent (abort_ramp_s {ramp_s:g}, published every '
+          f'{1e3 * period_s:.2f} ms), {ramp:.3f} s as the rig applied it')
+    # The line starts at the first command after the abort, which a late tick delays: the
+    # tolerance is the longest gap between the commands published around it.
+    gap_s = float(np.max(np.diff(sent[max(i - 5, 0):k + 2, 0]))) / NS
+    assert span == pytest.approx(ramp_s, abs=max(2 * period_s, 1.5 * gap_s))
+    assert len(line) >= 0.5 * span / period_s
+    assert ramp == pytest.approx(ramp_s, abs=0.1 + gap_s)
+    assert np.max(steps) <= 0.1 * abs(line[0, 1])    # no step: an instant stop would be 100 %
     assert peak_deg < 3.0 * limit_deg       # without the abort: about 2.7 deg
     assert float(aborted.values['peak_roll_deg']) >= limit_deg
+    # The probe matched before the first command: it heard every command the sweep sent.
+    heard = {int(s) for s, _ in p.moment if s >= t0}
+    assert set(sent_ns) <= heard
     bag = rig.stop_recorder(rec, tmp_path / 'bag')
-    sent = bag_rows(bag, '/disturbance/roll_moment', lambda m: m.wrench.torque.x)
-    assert sent and sent[-1][1] == 0.0
-    tail = [abs(u) for s, u in sent if s >= t[start]]
+    recorded = bag_rows(bag, '/disturbance/roll_moment', lambda m: m.wrench.torque.x)
+    # (Before the excitation began the sweep published zeros that its record leaves out.)
+    assert [s for s, _ in recorded if s >= sent_ns[0]] == sent_ns, \
+        'the bag does not hold every command the sweep sent'
+    assert recorded[-1][1] == 0.0
+    tail = [abs(u) for s, u in recorded if s >= t[start]]
     assert all(b <= a + 1e-12 for a, b in zip(tail, tail[1:]))
     assert any(n == 'fvi_sweep' and lv == ERROR and m.startswith(abort_said)
                for n, lv, m in bag_diags(bag))

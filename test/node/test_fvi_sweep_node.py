@@ -19,6 +19,7 @@ from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.core.lti import TransferFunction  # noqa: E402
 from his_control.core.model_io import load_model  # noqa: E402
 from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
@@ -197,3 +198,58 @@ def test_deactivate_stops_at_once_and_topic_parameters_wait_for_cleanup(
     assert fvi.results is not None and 'deactivated' in fvi.results.files['report'].read_text()
     assert fvi.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
     assert fvi.set_parameters([Parameter('roll_topic', value='roll/other')])[0].successful
+
+
+def test_no_listener_never_excites_and_gives_up(ros_context: Any, executor: Any,
+                                                tmp_path: Path) -> None:
+    # Three subscribers wanted, two listen (the rig and the probe): the roll comes, the sweep
+    # never excites and gives up after start_timeout_s (sim time), saying why.
+    _, fvi, probe = start(ros_context, executor, tmp_path, min_subscribers=3,
+                          start_timeout_s=1.0)
+    assert fvi.trigger_configure() == fvi.trigger_activate()
+    assert spin_until(executor, lambda: fvi.session.state == 'aborted', 30.0)
+    assert fvi.session.reason == \
+        '2 of min_subscribers=3 subscriber(s) of the moment within 1 s'
+    assert fvi.session.plan_start_ns is None
+    spin_until(executor, lambda: False, 0.3)
+    assert probe.moment and all(u == 0.0 for _, u in probe.moment)
+    assert spin_until(executor, lambda: any(
+        s.level == DiagnosticStatus.ERROR and 'subscriber' in probe.values(s)['reason']
+        for s in probe.progress), 5.0)
+
+
+def test_listener_lost_mid_sweep_aborts_with_the_ramp(ros_context: Any, executor: Any,
+                                                      tmp_path: Path) -> None:
+    # Two subscribers wanted (the rig and the probe); the probe's goes away mid-sweep: the
+    # sweep aborts, and the moment it commands ramps linearly to zero over abort_ramp_s.
+    _, fvi, probe = start(ros_context, executor, tmp_path, min_subscribers=2,
+                          abort_ramp_s=0.3)
+    assert fvi.trigger_configure() == fvi.trigger_activate()
+    assert spin_until(executor, lambda: fvi.session.state == 'running' and
+                      len(probe.moment) > 100 and abs(probe.moment[-1][1]) > 0.5, 30.0)
+    sub = next(s for s in probe.node.subscriptions if s.topic_name == '/disturbance/roll_moment')
+    probe.node.destroy_subscription(sub)
+    assert spin_until(executor, lambda: fvi.session.state == 'aborted', 10.0)
+    assert 'the rig stopped listening' in fvi.session.reason
+    t, u = fvi.session.commands.arrays()
+    abort_ns = fvi.session.abort_ns
+    assert abort_ns is not None
+    tail = u[t >= abort_ns]
+    assert abs(tail[0]) > 0.1 and tail[-1] == 0.0
+    assert np.all(np.diff(np.abs(tail)) <= 1e-9)
+    first_zero = t[t >= abort_ns][int(np.argmax(tail == 0.0))]
+    assert (first_zero - abort_ns) / 1e9 == pytest.approx(0.3, abs=0.03)
+
+
+@pytest.mark.parametrize('where', ['/proc/his_fvi_results', 'file/sub'])
+def test_unwritable_output_dir_is_refused_before_the_sweep(
+        ros_context: Any, executor: Any, tmp_path: Path, where: str) -> None:
+    (tmp_path / 'file').write_text('a file, not a folder')
+    bad = where if where.startswith('/') else str(tmp_path / where)
+    with pytest.raises(ConfigError, match=f"output_dir='{bad}' cannot be written"):
+        FviSweepNode(context=ros_context, parameter_overrides=[
+            Parameter('output_dir', value=bad)])
+    _, fvi, _probe = start(ros_context, executor, tmp_path)
+    res = fvi.set_parameters([Parameter('output_dir', value=bad)])[0]
+    assert not res.successful and 'cannot be written' in res.reason
+    assert fvi.binding.value.output_dir == str(tmp_path / 'fvi')

@@ -321,17 +321,19 @@ def quick_params(**kw: object) -> FviParams:
 
 
 def drive(session: FviSession, roll: object, t_end_s: float, t0_ns: int = NS,
-          measured: bool = False) -> list[float]:
+          measured: bool = False, subscribers: object = lambda t: 1) -> list[float]:
     """Call command() every 5 ms and feed roll(t_s, u) as the measurement; the commands.
 
     ``measured``: also report each command as a measured moment at the next tick (the value
-    in force over the interval before that stamp, like sim_rig).
+    in force over the interval before that stamp, like sim_rig). ``subscribers(t_s)``: the
+    moment's matched subscriber count before each tick (one: the rig).
     """
     session.start(t0_ns)
     out = []
     t = t0_ns
     u = 0.0
     while t < t0_ns + t_end_s * NS and not session.finished:
+        session.set_subscribers(subscribers((t - t0_ns) / NS))  # type: ignore[operator]
         if measured and out:
             session.on_input(t, out[-1])
         u = session.command(t)
@@ -433,6 +435,50 @@ def test_no_roll_measurement_never_moves_the_rig() -> None:
     assert s.state == 'aborted' and 'no roll measurement' in s.reason
     assert all(c == 0.0 for c in commands)
     assert (len(commands) - 1) * DT_NS / NS == pytest.approx(1.0, abs=0.011)
+
+
+def test_no_subscriber_never_moves_the_rig() -> None:
+    # The roll comes, nobody listens to the moment: the sweep never excites and gives up
+    # after start_timeout_s, saying why.
+    s = FviSession(quick_params(start_timeout_s=1.0))
+    commands = drive(s, lambda t, u: 0.0, 5.0, subscribers=lambda t: 0)
+    assert s.state == 'aborted' and all(c == 0.0 for c in commands)
+    assert s.reason == '0 of min_subscribers=1 subscriber(s) of the moment within 1 s'
+    assert (len(commands) - 1) * DT_NS / NS == pytest.approx(1.0, abs=0.011)
+
+
+def test_excitation_waits_for_the_subscribers() -> None:
+    # Two listeners wanted (a rig and a recorder, say); the second comes at 0.5 s: the
+    # excitation starts at that tick, from zero (the ramp in), and the sweep runs to the end.
+    s = FviSession(quick_params(min_subscribers=2))
+    commands = drive(s, lambda t, u: 1e-3 * u, 60.0, subscribers=lambda t: 1 if t < 0.5 else 2)
+    assert s.state == 'done' and len(s.points) == 2
+    first = next(i for i, c in enumerate(commands) if c != 0.0)
+    assert first == int(round(0.5 * FS)) + 1      # the tick after the plan's zero start
+    assert abs(commands[first]) < 0.01 * s.params.amplitude_nm       # ramped in
+    assert s.plan_start_ns == NS + int(round(0.5 * FS)) * DT_NS
+
+
+def test_subscriber_lost_mid_sweep_aborts_with_the_ramp() -> None:
+    s = FviSession(quick_params(abort_ramp_s=0.5))
+    lost_s = 1.0
+    commands = drive(s, lambda t, u: 1e-3 * u, 10.0,
+                     subscribers=lambda t: 1 if t < lost_s else 0)
+    assert s.state == 'aborted' and 'the rig stopped listening' in s.reason
+    assert s.reason.startswith('the moment has 0 subscriber(s)')
+    k = int(round(lost_s * FS))
+    u_abort = commands[k - 1]
+    assert abs(u_abort) > 0.1
+    ramp = np.array(commands[k:])
+    expected = u_abort * (1 - np.arange(1, ramp.size + 1) * DT_NS / (0.5 * NS))
+    np.testing.assert_allclose(ramp[:-1], expected[:-1], atol=1e-12)
+    assert ramp[-1] == 0.0
+
+
+def test_min_subscribers_zero_does_not_wait() -> None:
+    s = FviSession(quick_params(min_subscribers=0))
+    drive(s, lambda t, u: 1e-3 * u, 60.0, subscribers=lambda t: 0)
+    assert s.state == 'done' and len(s.points) == 2
 
 
 def test_non_finite_roll_is_ignored_and_said() -> None:
