@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import time
 from array import array
 from typing import Any, Iterable, Sequence
 
@@ -142,6 +143,40 @@ def torque_x(msg: Any, frame: str | None = None) -> float:
     _finite((f.x, f.y, f.z, t.x, t.y, t.z), 'wrench')
     check_frame(msg.header, frame)
     return float(t.x)
+
+
+class RefusalLog:
+    """What a node's callbacks refused: counts (``malformed`` messages, ``refused`` samples
+    the gates or the core turned down), the last reason, a throttled warning.
+
+    Cheap per message (a counter and a clock read; the text is formatted once per log
+    period), so a flood of bad messages costs the node little more than receiving them.
+    """
+
+    def __init__(self, logger: Any, period_s: float = 1.0) -> None:
+        self._logger = logger
+        self._period_s = period_s
+        self._next_log = 0.0
+        self.malformed = 0
+        self.refused = 0
+        self._last: tuple[str, Exception] | None = None
+
+    def note(self, what: str, exc: Exception) -> None:
+        """Count ``exc`` (a MessageError is malformed, anything else refused) for ``what``."""
+        if isinstance(exc, MessageError):
+            self.malformed += 1
+        else:
+            self.refused += 1
+        self._last = (what, exc)
+        now = time.monotonic()
+        if now >= self._next_log:
+            self._next_log = now + self._period_s
+            self._logger.warning(f'{what} ignored: {exc}')
+
+    def take_last(self) -> str:
+        """The last refusal as text ('' if none since the previous call), then forget it."""
+        last, self._last = self._last, None
+        return '' if last is None else f'{last[0]} ignored: {last[1]}'
 
 
 def diag_status(name: str, hardware_id: str, level: bytes, message: str,

@@ -9,6 +9,9 @@ the actuator state, circuit pressures, ground truth under ``sim/``, ``/diagnosti
 from __future__ import annotations
 
 import math
+import sys
+import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
@@ -23,9 +26,9 @@ from his_control.core.model_io import load_model
 from his_control.core.params import to_flat
 from his_control.core.rig import NS, RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
-from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, diag_status,
-                                  joint_state, joint_velocity, ns_to_stamp, stamp_to_ns,
-                                  torque_x)
+from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog,
+                                  diag_status, joint_state, joint_velocity, ns_to_stamp,
+                                  stamp_to_ns, torque_x)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -33,6 +36,8 @@ from his_control.ros.runner import run_node
 _LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')
 #: At most this many samples are published to catch up in one timer tick (wall mode).
 _MAX_CATCH_UP = 10
+#: The interpreter's thread switch interval the rig asks for (see the physics thread).
+_SWITCH_INTERVAL_S = 0.0005
 
 
 class SimRigNode(Node):
@@ -75,9 +80,8 @@ class SimRigNode(Node):
         self._overruns = 0
         self._published = 0
         self._lockstep_misses = 0
-        self._malformed = 0
+        self._refusals = RefusalLog(self.get_logger())
         self._waiting_since = 0
-        self._last_error = ''
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         if not p.publish_clock:
             # Real time: the rig's time line starts now, after the set-up (sizing the drop
@@ -92,8 +96,46 @@ class SimRigNode(Node):
         else:
             self._per_tick = 1
             period = 1.0 / p.publish_rate_hz
-        self.create_timer(period, self._on_tick, clock=self._wall)
+        # The physics runs on its own thread, not on an executor timer: a flood of input
+        # messages (even ones refused at once) must not starve the rig's sample rate
+        # (issue 13: 20 k NaN commands/s cut it to 0-123 samples/s on the events executor).
+        # The lock keeps a step and the callbacks that touch the rig apart.
+        # A waiting thread gets the GIL after the switch interval (5 ms by default, a whole
+        # sample period): ask for it sooner, so the physics thread's tick is not held up by a
+        # callback thread busy with a flood.
+        sys.setswitchinterval(min(sys.getswitchinterval(), _SWITCH_INTERVAL_S))
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._physics = threading.Thread(target=self._run_physics, args=(period,),
+                                         name='sim_rig physics', daemon=True)
+        self._physics.start()
         self.create_timer(1.0, self._on_diagnostics, clock=self._wall)
+
+    # --- the physics thread ---------------------------------------------------------------
+    def _run_physics(self, period_s: float) -> None:
+        """Tick every ``period_s`` (steady clock) until the node is destroyed."""
+        next_s = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                with self._lock:
+                    self._on_tick()
+            except Exception as exc:  # noqa: BLE001 (the thread must not die silently)
+                if not self.context.ok() or self._stop.is_set():
+                    return     # shutting down: a publisher's context went invalid
+                self.get_logger().error(f'physics tick failed: {exc!r}',
+                                        throttle_duration_sec=1.0)
+            next_s += period_s
+            delay = next_s - time.monotonic()
+            if delay < -1.0:
+                next_s = time.monotonic()     # far behind (a stopped process): start afresh
+            self._stop.wait(max(0.0, delay))
+
+    def destroy_node(self) -> None:
+        """Stop the physics thread, then the node."""
+        self._stop.set()
+        if self._physics.is_alive() and threading.current_thread() is not self._physics:
+            self._physics.join(timeout=2.0)
+        super().destroy_node()
 
     # --- parameters -----------------------------------------------------------------------
     def _check_change(self, old: SimRigParams, new: SimRigParams) -> None:
@@ -101,9 +143,10 @@ class SimRigNode(Node):
         frozen = [k for k in after if after[k] != before[k] and not k.startswith(_LIVE_PREFIXES)]
         if frozen:
             raise ConfigError(f'{", ".join(frozen)} take effect only at start: restart sim_rig')
-        self.rig.set_faults(new.fault_left, new.fault_right)
-        self.rig.params = new
-        self.rig.drop_moment_nm = self.rig.resolve_drop_moment(new.drop)
+        with self._lock:
+            self.rig.set_faults(new.fault_left, new.fault_right)
+            self.rig.params = new
+            self.rig.drop_moment_nm = self.rig.resolve_drop_moment(new.drop)
 
     # --- inputs ---------------------------------------------------------------------------
     def _receipt_ns(self) -> int | None:
@@ -112,32 +155,27 @@ class SimRigNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         try:
-            self.rig.offer_command(joint_velocity(msg, 'his_motor'),
-                                   stamp_to_ns(msg.header.stamp), self._receipt_ns())
-        except MessageError as exc:
-            self._malformed += 1
-            self._refuse('speed command', exc)
-        except SampleError as exc:
-            self._refuse('speed command', exc)
+            speed = joint_velocity(msg, 'his_motor')
+            with self._lock:
+                self.rig.offer_command(speed, stamp_to_ns(msg.header.stamp),
+                                       self._receipt_ns())
+        except (MessageError, SampleError) as exc:
+            self._refusals.note('speed command', exc)
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
-            self.rig.offer_disturbance(torque_x(msg, 'roll_actuator'),
-                                       stamp_to_ns(msg.header.stamp), self._receipt_ns())
-        except MessageError as exc:
-            self._malformed += 1
-            self._refuse('roll moment', exc)
-        except SampleError as exc:
-            self._refuse('roll moment', exc)
-
-    def _refuse(self, what: str, exc: Exception) -> None:
-        self._last_error = f'{what} ignored: {exc}'
-        self.get_logger().warning(self._last_error, throttle_duration_sec=1.0)
+            moment = torque_x(msg, 'roll_actuator')
+            with self._lock:
+                self.rig.offer_disturbance(moment, stamp_to_ns(msg.header.stamp),
+                                           self._receipt_ns())
+        except (MessageError, SampleError) as exc:
+            self._refusals.note('roll moment', exc)
 
     def _on_drop_test(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         mode = self.binding.value.drop.mode
         try:
-            value = self.rig.start_drop(mode)
+            with self._lock:
+                value = self.rig.start_drop(mode)
         except HisControlError as exc:
             res.success, res.message = False, str(exc)
             return res
@@ -150,7 +188,8 @@ class SimRigNode(Node):
         return res
 
     def _on_reset(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        self.rig.reset()
+        with self._lock:
+            self.rig.reset()
         res.success, res.message = True, f'rig reset at t={self.rig.t_ns / 1e9:.3f} s'
         return res
 
@@ -231,9 +270,9 @@ class SimRigNode(Node):
         message = 'running'
         if gate.timed_out:
             level, message = DiagnosticStatus.WARN, 'speed command timed out: motor stopped'
-        if self._last_error:
-            level, message = DiagnosticStatus.WARN, self._last_error
-            self._last_error = ''
+        last_error = self._refusals.take_last()
+        if last_error:
+            level, message = DiagnosticStatus.WARN, last_error
         arr = DiagnosticArray()
         arr.header.stamp = ns_to_stamp(self.rig.t_ns)
         arr.status.append(diag_status('sim_rig: rig', 'sim_rig', level, message, {
@@ -248,7 +287,7 @@ class SimRigNode(Node):
             'disturbances_rejected': self.rig.disturbance_gate.rejected,
             **{f'disturbances_rejected_{k}': v
                for k, v in self.rig.disturbance_gate.counts.items()},
-            'malformed_messages': self._malformed,
+            'malformed_messages': self._refusals.malformed,
             'fault_left': p.fault_left.mode,
             'fault_right': p.fault_right.mode,
         }))
