@@ -45,3 +45,11 @@ fvi_sweep:
       weighting: uncertainty     # uncertainty (1/u), relative (1/|G|) or none
       sk_iterations: 30
       max_evaluations: 2000
+      # The model (model.yaml) is written only from good points and a usable fit; the
+      # points, raw series and report are written in any case, the report says why.
+      min_coherence: 0.3         # every point at least this coherence (noise alone
+                                 # averages 1/measure_periods)
+      min_snr_db: 10.0           # and |G| at least this far above its uncertainty (dB)
+      allow_unstable: false      # true: write an unstable fit anyway
+      allow_overparameterised: false  # true: write a fit of more coefficients than the
+                                      # points can check (2 N < 1.5 p)

@@ -24,13 +24,16 @@ import argparse
 import csv
 import math
 import sys
-from dataclasses import dataclass
+import zipfile
+import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 import yaml
 
+from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core.errors import HisControlError, ModelError
 from his_control.core.frf import (UNITS, ExcitationPlan, FrfPoint, FviParams, FviSession,
                                   Segment, Signal, estimate_segment)
@@ -80,13 +83,56 @@ def read_points_csv(path: str | Path) -> list[FrfPoint]:
             def num(key: str, default: float = math.nan) -> float:
                 value = r.get(key)
                 return float(value) if value not in (None, '') else default
-            out.append(FrfPoint(
+            point = FrfPoint(
                 f_hz=num('f_hz'), g=complex(num('re'), num('im')), std=num('std'),
                 coherence=num('coherence'), input_amplitude=num('input_amplitude'),
                 output_amplitude=num('output_amplitude'), periods=int(num('periods', 0)),
-                samples=int(num('samples', 0)), segment=int(num('segment', 0))))
-        except ValueError as exc:
-            raise ModelError(f'points file {path}, line {i}: {exc}') from None
+                samples=int(num('samples', 0)), segment=int(num('segment', 0)))
+        except (ValueError, OverflowError) as exc:
+            raise ModelError(f'points file {path}, line {i}: {_short(str(exc))}') from None
+        why = unusable_point(point)
+        if why:
+            raise ModelError(f'points file {path}, line {i}: {why}')
+        out.append(point)
+    return out
+
+
+def _short(text: str, n: int = 100) -> str:
+    text = ' '.join(text.split())
+    return text if len(text) <= n else text[:n - 3] + '...'
+
+
+def unusable_point(p: FrfPoint) -> str:
+    """Why a point cannot be used at all (not a measurement); '' when it can."""
+    if not (math.isfinite(p.f_hz) and p.f_hz > 0.0):
+        return f'f_hz={p.f_hz!r}: a frequency must be positive and finite'
+    if not (math.isfinite(p.g.real) and math.isfinite(p.g.imag)):
+        return 're, im: the response must be finite'
+    if p.g == 0:
+        return 're, im: a response of exactly zero is no measurement'
+    if not (math.isnan(p.std) or (math.isfinite(p.std) and p.std >= 0.0)):
+        return f'std={p.std!r}: an uncertainty must be positive (or left empty)'
+    if not (math.isnan(p.coherence) or 0.0 <= p.coherence <= 1.0 + 1e-9):
+        return f'coherence={p.coherence!r}: must be between 0 and 1 (or left empty)'
+    return ''
+
+
+def failed_points(points: Sequence[FrfPoint], params: FitParams) -> list[tuple[FrfPoint, str]]:
+    """The points below the quality thresholds of ``params``, each with why.
+
+    Coherence below ``min_coherence`` or signal-to-noise ``20 log10(|G| / u)`` below
+    ``min_snr_db``; a point without a recorded coherence or uncertainty is judged on what it
+    has.
+    """
+    out = []
+    for p in points:
+        why = []
+        if math.isfinite(p.coherence) and p.coherence < params.min_coherence:
+            why.append(f'coherence {p.coherence:.3f} < {params.min_coherence:g}')
+        if math.isfinite(p.std) and p.std >= 0.0 and p.snr_db < params.min_snr_db:
+            why.append(f'SNR {p.snr_db:.1f} dB < {params.min_snr_db:g} dB')
+        if why:
+            out.append((p, ', '.join(why)))
     return out
 
 
@@ -145,12 +191,38 @@ def save_raw(path: str | Path, session: FviSession, params_yaml: str = '') -> No
         params_yaml=np.array(params_yaml))
 
 
-def load_raw(path: str | Path) -> RawRecord:
-    """Read ``raw.npz`` back; ModelError when it is not one."""
+#: What reading a damaged or foreign archive can raise (numpy, zipfile, zlib).
+_ARCHIVE_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
+
+
+def load_npz(path: str | Path, what: str = 'raw record') -> Any:
+    """Open a numpy archive (.npz) without pickles; ModelError (one line) when it is not one.
+
+    ``np.load`` of anything else tries a pickle and tells the user to load it unsafely: the
+    file's first bytes are checked first.
+    """
+    path = Path(path)
+    try:
+        with open(path, 'rb') as f:
+            magic = f.read(4)
+    except OSError as exc:
+        raise ModelError(f'cannot read {what} {path}: {exc.strerror}') from None
+    if magic != b'PK\x03\x04':
+        raise ModelError(f'{what} {path} is not a numpy archive (.npz, as the sweep writes '
+                         'raw.npz)')
     try:
         z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise ModelError(f'cannot read raw record {path}: {exc}') from None
+    except _ARCHIVE_ERRORS as exc:
+        raise ModelError(f'{what} {path} is not a readable numpy archive: '
+                         f'{_short(str(exc)) or type(exc).__name__}') from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ModelError(f'{what} {path} is not a numpy archive (.npz)')
+    return z
+
+
+def load_raw(path: str | Path) -> RawRecord:
+    """Read ``raw.npz`` back; ModelError when it is not one."""
+    z = load_npz(path)
     try:
         counts = z['seg_line_count']
         edges = np.r_[0, np.cumsum(counts)]
@@ -172,7 +244,12 @@ def load_raw(path: str | Path) -> RawRecord:
                          signal('sampled', 'output'), signal('held', 'command'),
                          str(z['params_yaml']))
     except KeyError as exc:
-        raise ModelError(f'raw record {path}: missing array {exc}') from None
+        raise ModelError(f'raw record {path}: missing array {_short(str(exc))}') from None
+    except (IndexError, TypeError, *_ARCHIVE_ERRORS) as exc:
+        raise ModelError(f'raw record {path} is damaged: '
+                         f'{_short(str(exc)) or type(exc).__name__}') from None
+    finally:
+        z.close()
 
 
 def points_from_raw(raw: RawRecord) -> list[FrfPoint]:
@@ -248,13 +325,33 @@ def bode_plot(path: str | Path, points: Sequence[FrfPoint], model: PlantModel | 
 
 @dataclass
 class Results:
-    """What :func:`write_results` produced."""
+    """What :func:`write_results` produced.
+
+    ``refused``: why no model.yaml was written ('' when it was): too few points, points below
+    the quality thresholds, an over-parameterised or unstable fit. ``fit`` is kept even then
+    (the report shows it, marked refused); ``model`` is None. ``failed``: the points below
+    the thresholds, each with why.
+    """
 
     folder: Path
     fit: FitResult | None
     model: PlantModel | None
     errors: dict[str, float] | None
     files: dict[str, Path]
+    refused: str = ''
+    failed: list[tuple[FrfPoint, str]] = field(default_factory=list)
+
+
+@dataclass
+class Analysis:
+    """The fit of a set of points and its verdict, before anything is written."""
+
+    fit: FitResult | None
+    model: PlantModel | None
+    errors: dict[str, float] | None
+    refused: str
+    failed: list[tuple[FrfPoint, str]]
+    report: str
 
 
 def _params_yaml(params: FviParams) -> str:
@@ -270,45 +367,66 @@ def _fmt_poly(coefs: Sequence[float]) -> str:
     return ' + '.join(terms).replace('+ -', '- ')
 
 
-def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviParams,
-                  reference: PlantModel | None = None, session: FviSession | None = None,
-                  note: str = '') -> Results:
-    """Write the run folder (module doc). With too few points the model is skipped, said why.
+def analyse_points(points: Sequence[FrfPoint], params: FviParams,
+                   reference: PlantModel | None = None, note: str = '') -> Analysis:
+    """Fit the points and judge the fit; the report text. Writes nothing.
 
-    ``session`` adds ``raw.npz``; ``note`` (an abort reason, say) goes to the report.
+    The model is refused (``Analysis.refused`` says why, ``model`` None) when the points are
+    too few, when any point is below ``fit.min_coherence`` or ``fit.min_snr_db``, when the
+    orders have more coefficients than the points can check (unless
+    ``fit.allow_overparameterised``) or when the fit is unstable (unless
+    ``fit.allow_unstable``).
     """
-    out = Path(folder)
-    out.mkdir(parents=True, exist_ok=True)
-    files = {'points': out / 'points.csv', 'params': out / 'params.yaml'}
-    write_points_csv(files['points'], points)
-    files['params'].write_text(_params_yaml(params))
-    if session is not None:
-        files['raw'] = out / 'raw.npz'
-        save_raw(files['raw'], session, _params_yaml(params))
+    fp = params.fit
     units = UNITS[params.model_units]
-    fit = model = errors = None
+    fit: FitResult | None = None
+    model: PlantModel | None = None
+    errors = None
+    refused = ''
+    failed = failed_points(points, fp)
     lines = ['# Forced vibration identification', '']
     if note:
         lines += [f'**{note}**', '']
     lines += [f'{len(points)} point(s), {params.excitation} excitation, '
               f'{params.f_min_hz:g}-{params.f_max_hz:g} Hz, amplitude {params.amplitude_nm:g} '
               'N*m.', '']
+    over = fp.overparameterised(len(points)) if points else ''
     try:
-        fit = fit_points(points, params.fit) if points else None
-        if fit is None:
+        if not points:
             raise ModelError('no points')
+        if over and not fp.allow_overparameterised:
+            raise ModelError(f'over-parameterised: {over}; fit.allow_overparameterised to '
+                             'fit anyway (his_fvi_analyze --allow-overparameterised)')
+        fit = fit_points(points, fp)
     except HisControlError as exc:
-        lines += [f'No model: {exc}', '']
+        refused = str(exc)
+    if not refused and failed:
+        shown = '; '.join(f'{p.f_hz:.4g} Hz ({why})' for p, why in failed[:4])
+        more = f'; and {len(failed) - 4} more' if len(failed) > 4 else ''
+        refused = (f'{len(failed)} of {len(points)} point(s) below the quality thresholds '
+                   f'(coherence >= {fp.min_coherence:g}, SNR >= {fp.min_snr_db:g} dB): '
+                   f'{shown}{more}')
+    if fit is not None and not refused and not fit.tf.is_stable() and not fp.allow_unstable:
+        bad = [p for p in fit.tf.poles() if p.real >= 0.0]
+        refused = (f'the fit is unstable: {len(bad)} pole(s) with Re >= 0 (' + ', '.join(
+            f'{z.real:.4g}{z.imag:+.4g}j' for z in bad[:4]) + '); fit.allow_unstable to '
+            'write it anyway (his_fvi_analyze --allow-unstable)')
     if fit is not None:
-        model = fit.to_model(*units, data_units=SI, extra={
+        shown_model = fit.to_model(*units, data_units=SI, extra={
             'source': 'fvi_sweep', 'excitation': params.excitation,
             'band_hz': [params.f_min_hz, params.f_max_hz], 'amplitude_nm': params.amplitude_nm})
-        files['model'] = out / 'model.yaml'
-        dump_model(model, files['model'], description=(
-            f'identified by FVI ({params.excitation}, {len(points)} points), orders '
-            f'{params.fit.num_order}/{params.fit.den_order}'))
-        lines += [f'Model ({units[1]} per {units[0]}):', '',
-                  f'    G(s) = ({_fmt_poly(model.tf.num)}) / ({_fmt_poly(model.tf.den)})', '',
+        if refused:
+            lines += [f'**Model refused, no model.yaml written: {refused}**', '',
+                      f'The fit, for information ({units[1]} per {units[0]}):', '']
+        else:
+            model = shown_model
+            lines += [f'Model ({units[1]} per {units[0]}):', '']
+            if over:
+                lines += [f'Over-parameterised, written as asked: {over}.', '']
+            if not fit.tf.is_stable():
+                lines += ['Unstable, written as asked (fit.allow_unstable).', '']
+        lines += [f'    G(s) = ({_fmt_poly(shown_model.tf.num)}) / '
+                  f'({_fmt_poly(shown_model.tf.den)})', '',
                   f'rms relative complex error {100 * fit.rms_rel_error:.3f} %, max '
                   f'{100 * fit.max_rel_error:.3f} %, reduced chi-square '
                   f'{fit.chi2_reduced:.3g}', '',
@@ -316,18 +434,56 @@ def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviPar
         lines += [f'| {p.pole.real:.4f} {p.pole.imag:+.4f}j | {p.natural_frequency_hz:.4f} | '
                   f'{p.damping:.4f} |' for p in fit.poles()]
         lines.append('')
-        if reference is not None:
+        if reference is not None and model is not None:
             errors = coefficient_errors(model, reference)
             if errors is not None:
                 lines += [f'Against the reference ({reference.output_unit} per '
                           f'{reference.input_unit}): ' + ', '.join(
                               f'{k} {v:+.3f} %' for k, v in errors.items()), '']
+    elif refused:
+        lines += [f'**No model: {refused}**', '']
+    if failed:
+        lines += [f'Points below the quality thresholds (coherence >= {fp.min_coherence:g}, '
+                  f'SNR >= {fp.min_snr_db:g} dB):', '',
+                  '| f (Hz) | coherence | SNR (dB) | why |', '|---|---|---|---|']
+        lines += [f'| {p.f_hz:.6g} | {p.coherence:.4f} | {p.snr_db:.1f} | {why} |'
+                  for p, why in failed]
+        lines.append('')
+    return Analysis(fit, model, errors, refused, failed, '\n'.join(lines) + '\n')
+
+
+def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviParams,
+                  reference: PlantModel | None = None, session: FviSession | None = None,
+                  note: str = '') -> Results:
+    """Write the run folder (module doc) into a new folder; nothing measured is lost.
+
+    ``folder`` must not hold anything yet (:func:`make_output_dir`: results are never
+    overwritten). The points, parameters, raw series (``session``), plot and report are
+    always written; model.yaml only when :func:`analyse_points` does not refuse the model
+    (``Results.refused`` says why, and the report). ``note`` (an abort reason, say) goes to
+    the report.
+    """
+    analysis = analyse_points(points, params, reference, note)
+    out = make_output_dir(folder)
+    files = {'points': out / 'points.csv', 'params': out / 'params.yaml'}
+    write_points_csv(files['points'], points)
+    files['params'].write_text(_params_yaml(params))
+    if session is not None:
+        files['raw'] = out / 'raw.npz'
+        save_raw(files['raw'], session, _params_yaml(params))
+    model = analysis.model
+    fit = analysis.fit
+    if model is not None and fit is not None:
+        files['model'] = out / 'model.yaml'
+        dump_model(model, files['model'], description=(
+            f'identified by FVI ({params.excitation}, {len(points)} points), orders '
+            f'{params.fit.num_order}/{params.fit.den_order}'))
     if points:
         files['bode'] = out / 'bode.png'
-        bode_plot(files['bode'], points, model, reference, units)
+        bode_plot(files['bode'], points, model, reference, UNITS[params.model_units])
     files['report'] = out / 'report.md'
-    files['report'].write_text('\n'.join(lines) + '\n')
-    return Results(out, fit, model, errors, files)
+    files['report'].write_text(analysis.report)
+    return Results(out, fit, model, analysis.errors, files, analysis.refused, analysis.failed)
 
 
 # --- command line ----------------------------------------------------------------------------
@@ -356,15 +512,31 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--units', choices=tuple(UNITS), default=None,
                     help='model file units: si (rad per N*m) or paper (deg per kN*m)')
     ap.add_argument('--reference', default=None, help='reference model file to compare')
+    ap.add_argument('--min-coherence', type=float, default=None,
+                    help='refuse the model if a point has less coherence (default: the '
+                    "run's fit.min_coherence)")
+    ap.add_argument('--min-snr-db', type=float, default=None,
+                    help='refuse the model if a point has less signal-to-noise (dB)')
+    ap.add_argument('--allow-unstable', action='store_true',
+                    help='write the model even if the fit is unstable')
+    ap.add_argument('--allow-overparameterised', action='store_true',
+                    help='write the model even with more coefficients than the points check')
     ap.add_argument('--out', type=Path, default=None,
-                    help='output folder (default: <source folder>/analysis)')
+                    help='a new output folder (default: <source folder>/analysis, or the '
+                    'first free analysis_N beside it); never one that holds anything')
     args = ap.parse_args(argv)
     folder = args.source if args.source.is_dir() else args.source.parent
+    out: Path | None = None
     try:
+        out = plan_output_dir(args.out or folder / 'analysis', default=args.out is None)
         base = _load_params(args.params or folder / 'params.yaml')
         overrides: dict[str, Any] = {}
         for key, value in (('fit.num_order', args.num_order), ('fit.den_order', args.den_order),
                            ('fit.error', args.error), ('fit.weighting', args.weighting),
+                           ('fit.min_coherence', args.min_coherence),
+                           ('fit.min_snr_db', args.min_snr_db),
+                           ('fit.allow_unstable', args.allow_unstable or None),
+                           ('fit.allow_overparameterised', args.allow_overparameterised or None),
                            ('model_units', args.units)):
             if value is not None:
                 overrides[key] = value
@@ -380,13 +552,21 @@ def main(argv: list[str] | None = None) -> int:
         reference = None
         if params.reference_model:
             reference = load_model(config_path(params.reference_model))
-        res = write_results(args.out or folder / 'analysis', points, params, reference)
+        # Judged before anything is written: a refused model writes no folder (the run's
+        # own points and report are where they were).
+        refused = analyse_points(points, params, reference).refused
+        if refused:
+            raise ModelError(f'model refused: {refused}')
+        res = write_results(out, points, params, reference)
     except HisControlError as exc:
         print(f'his_fvi_analyze: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:   # the output folder vanished or filled up while writing
+        print(f'his_fvi_analyze: cannot write {out}: {exc.strerror}', file=sys.stderr)
+        return 2
     print(res.files['report'].read_text())
     print('written: ' + ', '.join(str(p) for p in res.files.values()))
-    return 0 if res.model is not None else 1
+    return 0
 
 
 if __name__ == '__main__':

@@ -62,6 +62,16 @@ class FitParams(Params):
                                lo=0, hi=1000)
     max_evaluations: int = param(2000, 'nonlinear least squares: most function evaluations',
                                  lo=10, hi=1000000)
+    min_coherence: float = param(0.3, 'a model is written only if every point has at least '
+                                 'this coherence (a noise-only line averages 1/periods)',
+                                 lo=0.0, hi=1.0)
+    min_snr_db: float = param(10.0, 'and at least this signal-to-noise, 20 log10(|G| / u(G)) '
+                              '(dB; no rig at all gives about -6 dB)', lo=-100.0, hi=200.0)
+    allow_unstable: bool = param(False, 'write a model whose poles are not all in the open '
+                                 'left half-plane (refused by default)')
+    allow_overparameterised: bool = param(False, 'write a model with more coefficients than '
+                                          'the points can check (2 N < 1.5 p; refused by '
+                                          'default)')
 
     def check(self) -> None:
         if self.num_order > self.den_order:
@@ -72,6 +82,20 @@ class FitParams(Params):
     def n_parameters(self) -> int:
         """Free real coefficients: m + 1 in the numerator, n in the monic denominator."""
         return self.num_order + 1 + self.den_order
+
+    def overparameterised(self, n_points: int) -> str:
+        """Why ``n_points`` complex points cannot check a fit of these orders; '' if they can.
+
+        N points are 2 N real equations; a fit of p coefficients is over-parameterised when
+        they leave fewer residual degrees of freedom than half the coefficients
+        (``2 N - p < p / 2``): it then follows the noise (extra pole-zero pairs, often
+        unstable) instead of the plant.
+        """
+        p = self.n_parameters
+        if 4 * n_points >= 3 * p:
+            return ''
+        return (f'orders {self.num_order}/{self.den_order} have {p} coefficients, more than '
+                f'{n_points} point(s) can check (need at least {(3 * p + 3) // 4} points)')
 
 
 @dataclass(frozen=True)

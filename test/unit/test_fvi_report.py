@@ -79,8 +79,173 @@ def test_bad_inputs_are_refused(tmp_path: Path, session: FviSession) -> None:
         read_points_csv(bad)
     assert main([str(bad)]) == 2
     assert main([str(tmp_path / 'nothing_here.csv')]) == 2
-    # Two points cannot fix four coefficients: files written, no model, exit code 1.
+    # Two points cannot fix four coefficients: files written, no model.
     res = write_results(tmp_path / 'few', session.points[:2], FviParams())
     assert res.model is None and 'model' not in res.files
     assert 'need at least 3 points' in res.files['report'].read_text()
-    assert main([str(tmp_path / 'few')]) == 1
+    assert 'need at least 3 points' in res.refused
+    # The tool: unusable input exits 2 (it was 1) and writes no folder (issue 13).
+    assert main([str(tmp_path / 'few')]) == 2
+    assert not (tmp_path / 'few' / 'analysis').exists()
+
+
+# --- issue 13: results never overwritten, refused models, unusable points -------------------
+
+def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
+    """Bytes and mtime (ns) of every file under ``folder``."""
+    return {str(q.relative_to(folder)): (q.read_bytes(), q.stat().st_mtime_ns)
+            for q in sorted(folder.rglob('*')) if q.is_file()}
+
+
+def one_error_line(capsys: pytest.CaptureFixture[str], *words: str) -> str:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('his_fvi_analyze: '), captured.err
+    assert 'Traceback' not in captured.err + captured.out
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def run(session: FviSession, tmp_path: Path) -> Path:
+    """A sweep's run folder, as the node writes it."""
+    write_results(tmp_path / 'run', session.points, FviParams(excitation='multisine'), None,
+                  session)
+    return tmp_path / 'run'
+
+
+def test_analysis_never_overwrites_the_sweeps_results(run: Path,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    before = snapshot(run)
+    assert main([str(run), '--out', str(run)]) == 2
+    one_error_line(capsys, str(run), 'already holds results')
+    assert snapshot(run) == before
+    # The default folder, twice: the second analysis goes beside the first.
+    assert main([str(run)]) == 0
+    first = snapshot(run / 'analysis')
+    assert main([str(run), '--den-order', '3']) == 0
+    assert snapshot(run / 'analysis') == first
+    assert len(load_model(run / 'analysis_2' / 'model.yaml').tf.den) == 4
+    # Named explicitly, an occupied folder is refused; a file is refused.
+    assert main([str(run), '--out', str(run / 'analysis')]) == 2
+    one_error_line(capsys, 'already holds results')
+    assert main([str(run), '--out', str(run / 'points.csv')]) == 2
+    one_error_line(capsys, 'is a file')
+    assert snapshot(run / 'analysis') == first
+
+
+@pytest.mark.parametrize('orders,flags,words', [
+    (('15', '16'), [], ('over-parameterised', '32 coefficients', '20 point(s)')),
+    (('8', '9'), [], ('unstable', 'pole(s) with Re >= 0')),
+])
+def test_unstable_and_overparameterised_fits_are_refused_unless_asked(
+        run: Path, orders: tuple[str, str], flags: list[str], words: tuple[str, ...],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    argv = [str(run), '--num-order', orders[0], '--den-order', orders[1]]
+    before = snapshot(run)
+    assert main(argv) == 2
+    one_error_line(capsys, 'model refused', *words)
+    assert snapshot(run) == before, 'a refused model writes no folder'
+    assert main(argv + ['--allow-overparameterised', '--allow-unstable']) == 0
+    model = load_model(run / 'analysis' / 'model.yaml')
+    assert model.extra['stable'] is False
+    assert 'written as asked' in (run / 'analysis' / 'report.md').read_text()
+
+
+def test_unstable_fit_is_refused_by_write_results(tmp_path: Path) -> None:
+    from his_control.core.frf import FrfPoint
+    from his_control.core.lti import TransferFunction
+    plant = TransferFunction.from_coefficients([100.0], [1.0, -1.0, 100.0])
+    points = []
+    for f in np.geomspace(0.2, 5.0, 12):
+        g = complex(plant.freqresp(np.array([2 * np.pi * f]))[0])
+        points.append(FrfPoint(float(f), g, 1e-3 * abs(g), 0.999, 5.0, 5.0 * abs(g), 4, 800))
+    res = write_results(tmp_path / 'unstable', points,
+                        from_flat(FviParams, {'fit.num_order': 0}))
+    assert res.model is None and 'model' not in res.files and res.fit is not None
+    assert res.refused.startswith('the fit is unstable: 2 pole(s)')
+    assert 'Model refused, no model.yaml written' in res.files['report'].read_text()
+    assert {'points', 'params', 'bode', 'report'} <= set(res.files)
+    ok = write_results(tmp_path / 'asked', points,
+                       from_flat(FviParams, {'fit.num_order': 0, 'fit.allow_unstable': True}))
+    assert ok.refused == '' and ok.model is not None
+    assert ok.model.si().poles().real.max() == pytest.approx(0.5, rel=1e-3)
+
+
+def test_points_below_the_quality_thresholds_withhold_the_model(session: FviSession,
+                                                                tmp_path: Path) -> None:
+    from dataclasses import replace
+    points = list(session.points)
+    # No rig: a line of noise, -6 dB; a transient: coherence 0.14 (issue 13).
+    points[3] = replace(points[3], std=2.0 * abs(points[3].g))
+    points[7] = replace(points[7], coherence=0.14)
+    params = FviParams(excitation='multisine')
+    res = write_results(tmp_path / 'poor', points, params, None, session)
+    assert res.model is None and 'model' not in res.files
+    assert res.refused.startswith('2 of 20 point(s) below the quality thresholds')
+    assert f'{points[3].f_hz:.4g} Hz (SNR -6.0 dB < 10 dB)' in res.refused
+    assert f'{points[7].f_hz:.4g} Hz (coherence 0.140 < 0.3)' in res.refused
+    assert [p.f_hz for p, _ in res.failed] == [points[3].f_hz, points[7].f_hz]
+    report = res.files['report'].read_text()
+    assert 'Model refused, no model.yaml written' in report
+    assert report.count('| SNR -6.0 dB < 10 dB |') == 1
+    # Nothing measured is lost: points, raw series, parameters, plot, report.
+    assert {'points', 'params', 'raw', 'bode', 'report'} <= set(res.files)
+    assert read_points_csv(res.files['points']) == points
+    # Lower thresholds, asked for: the model is written.
+    relaxed = from_flat(FviParams, {'excitation': 'multisine', 'fit.min_snr_db': -10.0,
+                                    'fit.min_coherence': 0.1})
+    assert write_results(tmp_path / 'relaxed', points, relaxed).model is not None
+    # The good sweep passes the default thresholds.
+    assert not write_results(tmp_path / 'good', session.points, params).refused
+
+
+def test_write_results_never_writes_into_an_occupied_folder(session: FviSession,
+                                                            tmp_path: Path) -> None:
+    from his_control.analysis.output_dir import OutputDirError
+    folder = tmp_path / 'taken'
+    folder.mkdir()
+    (folder / 'model.yaml').write_text('an earlier result\n')
+    with pytest.raises(OutputDirError, match='already holds results'):
+        write_results(folder, session.points, FviParams())
+    assert [q.name for q in folder.iterdir()] == ['model.yaml']
+    (tmp_path / 'empty').mkdir()
+    assert write_results(tmp_path / 'empty', session.points, FviParams()).model is not None
+
+
+@pytest.mark.parametrize('row,words', [
+    ('0.0,1e-3,1e-4,1e-6', ('line 3', 'f_hz=0.0', 'positive')),
+    ('-1.0,1e-3,1e-4,1e-6', ('line 3', 'f_hz=-1.0')),
+    ('nan,1e-3,1e-4,1e-6', ('line 3', 'f_hz=nan')),
+    ('2.0,1e-3,1e-4,-1e-6', ('line 3', 'std=-1e-06', 'positive')),
+    ('2.0,inf,1e-4,1e-6', ('line 3', 'finite')),
+    ('2.0,0.0,0.0,1e-6', ('line 3', 'exactly zero')),
+])
+def test_unusable_points_are_one_line_and_exit_2(tmp_path: Path, row: str,
+                                                 words: tuple[str, ...],
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / 'points.csv').write_text('f_hz,re,im,std\n1.0,1e-3,2e-4,1e-6\n' + row + '\n'
+                                    '3.0,1e-4,1e-4,1e-6\n4.0,1e-5,1e-5,1e-7\n')
+    assert main([str(run)]) == 2
+    one_error_line(capsys, *words)
+    assert [q.name for q in run.iterdir()] == ['points.csv']
+
+
+@pytest.mark.parametrize('content', [b'\x80\x04\x95random bytes' * 40, b'PK\x03\x04junk',
+                                     b'\x93NUMPY\x01\x00v\x00{junk'])
+def test_raw_record_that_is_not_an_archive(tmp_path: Path, content: bytes,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / 'raw.npz'
+    path.write_bytes(content)
+    with pytest.raises(ModelError) as err:
+        load_raw(path)
+    text = str(err.value)
+    assert 'not a' in text and 'numpy archive' in text and '\n' not in text
+    assert 'pickle' not in text
+    assert main([str(tmp_path), '--from-raw']) == 2
+    one_error_line(capsys, 'numpy archive')
+    assert sorted(q.name for q in tmp_path.iterdir()) == ['raw.npz']
