@@ -33,7 +33,7 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -43,6 +43,7 @@ from his_control.core.errors import ConfigError, HisControlError
 from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan, check_plan
 from his_control.core.model_io import PlantModel, load_model
 from his_control.resources import config_path
+from his_control.ros.lifecycle import ManagedNode
 from his_control.ros.msgs import STATE_QOS, diag_status, ns_to_stamp, stamp_to_ns
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
@@ -89,7 +90,7 @@ def _joint_value(msg: JointState, joint: str, field: str) -> float:
     return float(values[list(msg.name).index(joint)])
 
 
-class FviSweepNode(LifecycleNode):
+class FviSweepNode(ManagedNode):
     """Runs an :class:`FviSession` on the node clock and converts to and from messages."""
 
     def __init__(self, **kwargs: object) -> None:

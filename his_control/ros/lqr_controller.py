@@ -21,24 +21,27 @@ from __future__ import annotations
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Header
 from std_srvs.srv import SetBool
 
 from his_control.core.controller import Command, LqrController, LqrControllerParams
-from his_control.core.errors import ConfigError, HisControlError, SampleError
+from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.lqr import design_lqr
 from his_control.core.model_io import load_model
+from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
-from his_control.ros.msgs import (STATE_QOS, STREAM_QOS, diag_status, joint_state, ns_to_stamp,
+from his_control.ros.lifecycle import ManagedNode
+from his_control.ros.msgs import (LATEST_QOS, STATE_QOS, STREAM_QOS, RefusalLog, diag_status,
+                                  joint_state, joint_value, joint_values, ns_to_stamp,
                                   stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
 
-class LqrControllerNode(LifecycleNode):
+class LqrControllerNode(ManagedNode):
     """Converts messages, calls :class:`LqrController`, publishes the command it returns."""
 
     def __init__(self, **kwargs: object) -> None:
@@ -52,8 +55,13 @@ class LqrControllerNode(LifecycleNode):
         self.pub_cmd = None
         self._model_text = ''
         self._last_cmd = Command(0.0, 'stale')
-        self._state_index: dict[str, int] | None = None
-        self._estimate_names: tuple[str, ...] = ()
+        # The one stamp gate: estimates older than estimate_max_age_s on arrival are dropped
+        # (never turned into a command), and no input may be stamped ahead of the clock.
+        self._estimate_gate = StampGate(0.02, max_age_s=0.05)
+        self._actuator_gate = StampGate(0.02)
+        self._gate_params: LqrControllerParams | None = None
+        self._refusals = RefusalLog(self.get_logger())
+        self._wanted: dict[int, tuple[str, ...]] = {}
         self._age: list[float] = []           # estimate age at command time, s, per period
         self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
@@ -77,8 +85,9 @@ class LqrControllerNode(LifecycleNode):
         self.pub_cmd = self.create_lifecycle_publisher(JointState, 'actuator/speed_cmd',
                                                        STREAM_QOS)
         self._subs = [
+            # The newest estimate only: a backlog is never worked through.
             self.create_subscription(JointState, 'roll/estimate', self._on_estimate,
-                                     STATE_QOS),
+                                     LATEST_QOS),
             self.create_subscription(JointState, 'actuator/state', self._on_actuator,
                                      STATE_QOS)]
         self._srv = self.create_service(SetBool, '~/set_active', self._on_set_active)
@@ -155,38 +164,45 @@ class LqrControllerNode(LifecycleNode):
         return res
 
     # --- inputs ---------------------------------------------------------------------------
+    def _gates(self, p: LqrControllerParams) -> None:
+        """Keep the stamp gates on the current parameters (they may change at run time)."""
+        if p is not self._gate_params:
+            self._gate_params = p
+            self._estimate_gate = _regate(self._estimate_gate, p.future_stamp_tolerance_s,
+                                          p.estimate_max_age_s)
+            self._actuator_gate = _regate(self._actuator_gate, p.future_stamp_tolerance_s,
+                                          None)
+
     def _on_actuator(self, msg: JointState) -> None:
         if self.controller is None:
             return
+        self._gates(self.controller.params)
         try:
-            index = list(msg.name).index('his_piston')
-            self.controller.offer_piston(float(msg.position[index]),
-                                         stamp_to_ns(msg.header.stamp))
-        except (ValueError, IndexError, SampleError) as exc:
-            self.get_logger().warning(f'actuator state ignored: {exc}',
-                                      throttle_duration_sec=1.0)
+            piston = joint_value(msg, 'his_piston', 'position')
+            stamp = stamp_to_ns(msg.header.stamp)
+            self._actuator_gate.check(stamp, self.get_clock().now().nanoseconds)
+            self.controller.offer_piston(piston, stamp)
+        except (MessageError, SampleError) as exc:
+            self._refusals.note('actuator state', exc)
 
     def _on_estimate(self, msg: JointState) -> None:
         if self.controller is None:
             return
+        self._gates(self.controller.params)
+        n = self.controller.design.K_si.size - 2
+        wanted = self._wanted.get(n)
+        if wanted is None:
+            wanted = self._wanted[n] = ('estimate_valid', *(f'x{i + 1}' for i in range(n)))
         stamp = stamp_to_ns(msg.header.stamp)
-        names = tuple(msg.name)
-        if names != self._estimate_names:
-            self._estimate_names = names
-            self._state_index = _state_indices(names, self.controller.design.K_si.size - 2)
-        if self._state_index is None:
-            self.get_logger().warning(f'roll/estimate without the states the gains need: '
-                                      f'{list(names)}', throttle_duration_sec=5.0)
-            cmd = self.controller.on_estimate(stamp, False, np.zeros(0))
-        else:
-            idx = self._state_index
-            try:
-                valid = msg.position[idx['estimate_valid']] > 0.5
-                states = np.array([msg.position[i] for i in idx['states']])
-            except IndexError:
-                valid, states = False, np.zeros(0)
-            cmd = self.controller.on_estimate(stamp, bool(valid), states)
         now = self.get_clock().now().nanoseconds
+        try:
+            values = joint_values(msg, wanted, 'position', frame='base_link')
+            self._estimate_gate.check(stamp, now)
+        except (MessageError, SampleError) as exc:
+            # Ignored: no command from it (the watchdog stops the motor if none follow).
+            self._refusals.note('roll estimate', exc)
+            return
+        cmd = self.controller.on_estimate(stamp, values[0] > 0.5, np.array(values[1:]))
         self._age.append((now - stamp) / 1e9)
         self._publish(cmd, now)
         if self.pub_source is not None and self.pub_cmd is not None and \
@@ -243,18 +259,25 @@ class LqrControllerNode(LifecycleNode):
                 values['estimate_age_max_ms'] = f'{1e3 * np.max(ages):.2f}'
                 self._age.clear()
             values.update(c.count)
+            values.update({
+                'estimates_dropped_stale': self._estimate_gate.counts['stale'],
+                'estimates_refused_future': self._estimate_gate.counts['future'],
+                'estimates_refused_unstamped': self._estimate_gate.counts['unstamped'],
+                'actuator_states_refused': self._actuator_gate.refused,
+                'malformed_messages': self._refusals.malformed})
+            last_error = self._refusals.take_last()
+            if last_error and level == DiagnosticStatus.OK:
+                level, message = DiagnosticStatus.WARN, last_error
             status = diag_status('lqr_controller', 'lqr_controller', level, message, values)
         arr.status.append(status)
         self.pub_diag.publish(arr)
 
 
-def _state_indices(names: tuple[str, ...], n: int) -> dict[str, object] | None:
-    """Where 'estimate_valid' and x1..xn sit in the estimate's joint names (None: missing)."""
-    try:
-        return {'estimate_valid': names.index('estimate_valid'),
-                'states': [names.index(f'x{i + 1}') for i in range(n)]}
-    except ValueError:
-        return None
+def _regate(old: StampGate, future_tolerance_s: float, max_age_s: float | None) -> StampGate:
+    """A gate on new settings that keeps ``old``'s counts."""
+    gate = StampGate(future_tolerance_s, max_age_s=max_age_s)
+    gate.counts, gate.accepted = old.counts, old.accepted
+    return gate
 
 
 def main(args: list[str] | None = None) -> None:
