@@ -50,6 +50,12 @@ class LqrControllerParams(Params):
                                       'the motor', lo=1e-3, hi=10.0)
     actuator_timeout_s: float = param(0.1, 'a piston position older than this stops the '
                                       'motor', lo=1e-3, hi=10.0)
+    estimate_max_age_s: float = param(0.05, 'an estimate older than this on arrival is '
+                                      'dropped (counted), never turned into a command',
+                                      lo=1e-3, hi=10.0)
+    future_stamp_tolerance_s: float = param(0.02, 'an estimate or actuator state stamped more '
+                                            'than this ahead of the node clock is refused '
+                                            '(counted)', lo=0.0, hi=1.0)
 
     def check(self) -> None:
         if self.brake_distance_m >= self.travel_limit_m:

@@ -187,6 +187,10 @@ class RollEstimatorParams(Params):
     predict_rate_hz: float = param(100.0, 'rate of predictions while measurements are '
                                    'missing; also the longest prediction sub-step',
                                    lo=1.0, hi=10000.0)
+    future_stamp_tolerance_s: float = param(0.02, 'a sample, actuator state or command stamped '
+                                            'more than this ahead of the node clock is '
+                                            'refused (counted)', lo=0.0, hi=1.0,
+                                            read_only=True)
 
     def check(self) -> None:
         if self.invalid_timeout_s <= self.measurement_timeout_s:

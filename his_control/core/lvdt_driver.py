@@ -178,6 +178,10 @@ class LvdtDriverParams(Params):
                                      lo=0.0, lo_open=True, hi=4.0)
     recovery_samples: int = param(5, 'sane readings withheld after a fault (and at start) '
                                   'before publishing again', lo=1, hi=100000)
+    future_stamp_tolerance_s: float = param(0.02, 'topic backend: a raw sample stamped more '
+                                            'than this ahead of the node clock is refused '
+                                            '(counted), never published', lo=0.0, hi=1.0,
+                                            read_only=True)
     calibration: CalibrationParams = nested(CalibrationParams)
     iio: IioParams = nested(IioParams)
     serial: SerialParams = nested(SerialParams)

@@ -21,12 +21,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
 
-from his_control.core.errors import ConfigError, SampleError
+from his_control.core.errors import ConfigError, MessageError, SampleError
 from his_control.core.lvdt_driver import (NS, IioReader, LvdtChecker, LvdtDriverParams,
                                           RateMeter, SerialPortReader, diagnostic_summary,
                                           resolve_side)
 from his_control.core.params import to_flat
-from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, diag_status, ns_to_stamp, stamp_to_ns
+from his_control.core.stamp_gate import StampGate
+from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, RefusalLog, check_finite, check_frame,
+                                  diag_status, ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -51,6 +53,10 @@ class LvdtDriverNode(Node):
         self.serial: SerialPortReader | None = None
         self._unstamped = 0
         self._reported_state = ''
+        # A raw sample stamped ahead of the node clock is refused before the checks: taken,
+        # it would be published and make every real sample after it go 'backwards'.
+        self._gate = StampGate(p.future_stamp_tolerance_s)
+        self._refusals = RefusalLog(self.get_logger())
 
         self.pub = self.create_publisher(PointStamped, f'lvdt/{self.side}/displacement',
                                          SENSOR_QOS)
@@ -92,10 +98,20 @@ class LvdtDriverNode(Node):
     def _on_raw(self, msg: Vector3Stamped) -> None:
         rx = self._now_ns()
         stamp = stamp_to_ns(msg.header.stamp)
-        if stamp == 0:
-            self._unstamped += 1
-            stamp = rx
-        self._take(float(msg.vector.x), stamp, rx)
+        try:
+            # A NaN or infinite voltage is the checker's business (a fault it reports);
+            # NaN elsewhere in the vector or another frame is a malformed message.
+            volts = float(msg.vector.x)
+            check_finite((msg.vector.y, msg.vector.z), 'vector')
+            check_frame(msg.header, self.frame_id)
+            if stamp == 0:
+                self._unstamped += 1
+                stamp = rx
+            self._gate.check(stamp, rx)
+        except (MessageError, SampleError) as exc:
+            self._refusals.note('raw sample', exc)
+            return
+        self._take(volts, stamp, rx)
 
     def _on_iio(self, reader: IioReader) -> None:
         now = self._now_ns()
@@ -149,6 +165,8 @@ class LvdtDriverNode(Node):
         values['backend'] = self.binding.value.backend
         if self.binding.value.backend == 'topic':
             values['unstamped_samples'] = self._unstamped
+            values['future_samples_refused'] = self._gate.counts['future']
+            values['malformed_messages'] = self._refusals.malformed
         if self.iio is not None:
             values['iio_read_errors'] = self.iio.read_errors
         if self.serial is not None:

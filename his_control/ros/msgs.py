@@ -39,6 +39,11 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: A control input where only the newest matters (the controller's estimate): reliable, one
+#: deep, so a subscriber that fell behind takes the newest and never works through a backlog.
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 #: /clock: reliable publisher, so best-effort and reliable subscribers both match it.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE)
@@ -67,7 +72,8 @@ def joint_state(t_ns: int, names: Sequence[str], position: Sequence[float],
     return msg
 
 
-def _finite(values: Iterable[float], what: str) -> None:
+def check_finite(values: Iterable[float], what: str) -> None:
+    """MessageError unless every one of ``values`` is finite."""
     if not all(map(math.isfinite, values)):
         raise MessageError(f'non-finite value in {what}')
 
@@ -100,7 +106,7 @@ def joint_values(msg: JointState, joints: Sequence[str], field: str,
         values = getattr(msg, name)
         if len(values) != n and (len(values) != 0 or name == field):
             raise MessageError(f'{len(values)} {name} value(s) for {n} joint name(s)')
-        _finite(values, name)
+        check_finite(values, name)
     check_frame(msg.header, frame)
     values = getattr(msg, field)
     try:
@@ -123,7 +129,7 @@ def vector_x(msg: Any, frame: str | None = None) -> float:
     """``vector.x`` of a Vector3Stamped; MessageError for a non-finite component or a frame
     other than ``frame``."""
     v = msg.vector
-    _finite((v.x, v.y, v.z), 'vector')
+    check_finite((v.x, v.y, v.z), 'vector')
     check_frame(msg.header, frame)
     return float(v.x)
 
@@ -131,7 +137,7 @@ def vector_x(msg: Any, frame: str | None = None) -> float:
 def point_z(msg: Any, frame: str | None = None) -> float:
     """``point.z`` of a PointStamped; MessageError as :func:`vector_x`."""
     pt = msg.point
-    _finite((pt.x, pt.y, pt.z), 'point')
+    check_finite((pt.x, pt.y, pt.z), 'point')
     check_frame(msg.header, frame)
     return float(pt.z)
 
@@ -140,7 +146,7 @@ def torque_x(msg: Any, frame: str | None = None) -> float:
     """``wrench.torque.x`` of a WrenchStamped; MessageError as :func:`vector_x` (any of the
     six components)."""
     f, t = msg.wrench.force, msg.wrench.torque
-    _finite((f.x, f.y, f.z, t.x, t.y, t.z), 'wrench')
+    check_finite((f.x, f.y, f.z, t.x, t.y, t.z), 'wrench')
     check_frame(msg.header, frame)
     return float(t.x)
 

@@ -25,12 +25,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from his_control.core.errors import SampleError
+from his_control.core.errors import MessageError, SampleError
 from his_control.core.estimator import NS, RollEstimate, RollEstimator, RollEstimatorParams
 from his_control.core.model_io import load_model
+from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
-from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, STREAM_QOS, diag_status, joint_velocity,
-                                  ns_to_stamp, stamp_to_ns)
+from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog, diag_status,
+                                  joint_value, joint_velocity, ns_to_stamp, point_z,
+                                  stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -68,7 +70,10 @@ class RollEstimatorNode(Node):
 
         self._last_stamp_ns: int | None = None     # newest estimate's stamp (measurement time)
         self._last_receipt_ns: int | None = None   # node clock when its measurement came in
-        self._last_error = ''
+        # No input may be stamped ahead of the node clock: a sample from the future would
+        # pass for the newest and turn every real one after it into a time jump (a reset).
+        self._gate = StampGate(p.future_stamp_tolerance_s)
+        self._refusals = RefusalLog(self.get_logger())
         self._diag_prev = (self.get_clock().now().nanoseconds, 0, 0.0, 0)
         self.create_timer(1.0 / p.predict_rate_hz, self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
@@ -80,10 +85,12 @@ class RollEstimatorNode(Node):
     # --- inputs ---------------------------------------------------------------------------
     def _on_displacement(self, side: str, msg: PointStamped) -> None:
         try:
-            estimates = self.core.offer_displacement(side, stamp_to_ns(msg.header.stamp),
-                                                     float(msg.point.z))
-        except SampleError as exc:
-            self._refuse(f'{side} displacement', exc)
+            z = point_z(msg, f'lvdt_{side}')
+            stamp = stamp_to_ns(msg.header.stamp)
+            self._gate.check(stamp, self.get_clock().now().nanoseconds)
+            estimates = self.core.offer_displacement(side, stamp, z)
+        except (MessageError, SampleError) as exc:
+            self._refusals.note(f'{side} displacement', exc)
             return
         for est in estimates:
             self._last_stamp_ns = est.t_ns
@@ -92,22 +99,22 @@ class RollEstimatorNode(Node):
 
     def _on_actuator(self, msg: JointState) -> None:
         try:
-            i = list(msg.name).index('his_piston')
-            velocity = float(msg.velocity[i]) if i < len(msg.velocity) else None
-            self.core.offer_actuator_state(stamp_to_ns(msg.header.stamp),
-                                           float(msg.position[i]), velocity)
-        except (SampleError, ValueError, IndexError) as exc:
-            self._refuse('actuator state', exc)
+            position = joint_value(msg, 'his_piston', 'position')
+            # JointState may leave velocity empty: then the piston speed is not known.
+            velocity = joint_value(msg, 'his_piston', 'velocity') if msg.velocity else None
+            stamp = stamp_to_ns(msg.header.stamp)
+            self._gate.check(stamp, self.get_clock().now().nanoseconds)
+            self.core.offer_actuator_state(stamp, position, velocity)
+        except (MessageError, SampleError) as exc:
+            self._refusals.note('actuator state', exc)
 
     def _on_command(self, msg: JointState) -> None:
         try:
-            self.core.offer_motor_command(joint_velocity(msg, 'his_motor'))
-        except (SampleError, KeyError, ValueError, IndexError) as exc:
-            self._refuse('speed command', exc)
-
-    def _refuse(self, what: str, exc: Exception) -> None:
-        self._last_error = f'{what} ignored: {exc}'
-        self.get_logger().warning(self._last_error, throttle_duration_sec=1.0)
+            speed = joint_velocity(msg, 'his_motor')
+            self._gate.check(stamp_to_ns(msg.header.stamp), self.get_clock().now().nanoseconds)
+            self.core.offer_motor_command(speed)
+        except (MessageError, SampleError) as exc:
+            self._refusals.note('speed command', exc)
 
     # --- outputs --------------------------------------------------------------------------
     def _stamp_time_now(self) -> int | None:
@@ -162,9 +169,9 @@ class RollEstimatorNode(Node):
             'predicting': (DiagnosticStatus.WARN, 'no measurements: predicting only'),
             'invalid': (DiagnosticStatus.ERROR, 'estimate invalid'),
         }[status]
-        if self._last_error and level == DiagnosticStatus.OK:
-            level, message = DiagnosticStatus.WARN, self._last_error
-        self._last_error = ''
+        last_error = self._refusals.take_last()
+        if last_error and level == DiagnosticStatus.OK:
+            level, message = DiagnosticStatus.WARN, last_error
         since = 'n/a' if self._last_receipt_ns is None else \
             f'{(now - self._last_receipt_ns) / NS:.3f}'
         pairer = self.core.pairer
@@ -184,6 +191,9 @@ class RollEstimatorNode(Node):
             'mean_nis': f'{(stats.nis_sum - nis_sum_prev) / nis_n:.3f}' if nis_n else 'n/a',
             'time_since_measurement_s': since,
             'actuator_samples_refused': self.core.filter.piston.refused,
+            'malformed_messages': self._refusals.malformed,
+            **{f'stamps_refused_{k}': v for k, v in self._gate.counts.items()
+               if k in ('unstamped', 'future')},
         }))
         self.pub_diag.publish(arr)
 
