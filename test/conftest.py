@@ -1,12 +1,24 @@
 """Shared test helpers: a fresh rclpy context per test on its own domain, spin_until."""
 from __future__ import annotations
 
+import signal
 import time
 from typing import Callable, Iterator
 
 import pytest
 
 from his_control.domains import DomainClaim, claim_domain
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f'signal {signum}')
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """SIGTERM (``timeout``, ``kill``, a CI runner giving up) ends the run like Ctrl-C:
+    pytest then runs every fixture's teardown, so no node process a test started outlives
+    the run (they run in their own sessions and would not get the signal)."""
+    signal.signal(signal.SIGTERM, _terminated)
 
 
 @pytest.fixture

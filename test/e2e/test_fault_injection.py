@@ -567,6 +567,9 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         assert ctrl_before is not None
         rx_set, t_set = time.monotonic(), time.time_ns()
         rig.set_rig(**{f'fault_{side}__mode': mode})
+        # The rig has applied the fault once the parameter call returns; samples stamped
+        # before then were good (a loaded rig takes its time to answer).
+        t_applied = time.time_ns()
         rig.until(f'{side} {mode}: an invalid estimate', lambda: any(
             not e[2] for e in p.estimate[-50:] if e[3] > rx_set), 10.0)
         said = rig.said(driver, rx_set, ERROR, f'{mode}:')
@@ -601,7 +604,7 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         assert not [e for e in p.estimate if t_inv <= e[0] <= t_clear and e[2]]
         t_back = next(int(r[0]) for r in truth if r[0] > t_clear and r[1] != 0.0)
         # The faulted side published nothing after the fault was found.
-        found = t_set + int(LVDT['stuck_time_s'] * NS if mode == 'stuck' else 0) + 50 * MS
+        found = t_applied + int(LVDT['stuck_time_s'] * NS if mode == 'stuck' else 0) + 50 * MS
         late = [s for s, _ in p.disp[side] if found < s < t_clear]
         assert late == [], f'{side} {mode}: {len(late)} displacements published while faulted'
         rig.until(f'the {side} driver ok again', lambda: any(
@@ -617,7 +620,7 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         assert recovery <= 1.0
         # It answered the invalid estimates with zeros (counted 'invalid' on /diagnostics).
         assert answered >= 3, f'{side} {mode}: {answered} invalid estimates answered'
-        windows.append((side, mode, t_set, t_zero, t_clear))
+        windows.append((side, mode, t_applied, t_zero, t_clear))
     bag = rig.stop_recorder(rec, tmp_path / 'bag')
 
     # What was recorded: the faulty raw voltages, and none of them downstream.
@@ -635,7 +638,9 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         assert mode == 'dropout' or len(volts) > 0.5 * (t_clear - t_set) / NS / PERIOD_S
         found = t_set + int(LVDT['stuck_time_s'] * NS if mode == 'stuck' else 0) + 50 * MS
         assert not [s for s, _ in disp[side] if found < s < t_clear]
-        assert all(u == 0.0 for s, u in cmd if t_zero + LAG_NS <= s <= t_clear)
+        zeros = [u for s, u in cmd if t_zero + LAG_NS <= s <= t_clear]
+        assert len(zeros) > 0.3 * (t_clear - t_zero - LAG_NS) / NS * EST['predict_rate_hz']
+        assert all(u == 0.0 for u in zeros)
         in_window = [u for s, u in applied if t_zero <= s <= t_clear]
         assert len(in_window) > 0.8 * (t_clear - t_zero) / NS / PERIOD_S
         assert all(u == 0.0 for u in in_window)
@@ -788,8 +793,13 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
         assert reordered >= 0.5 * (t_c_end - t_c) / NS / PERIOD_S / 10
         assert refused >= 0.8 * reordered
         assert jumps == 0
+        # (not vacuous: the probe heard most of the window on both topics)
+        span_c = (t_c_end - t_c) / NS / PERIOD_S
+        # (best effort: a loaded probe loses some; a tenth is plenty to see the order)
+        assert len(left_out) > 0.1 * span_c, f'{len(left_out)} left displacements heard'
         assert all(b > a for a, b in zip(left_out, left_out[1:])), 'out of order published'
         measured = [m for m in p.measured if t_c <= m <= t_c_end]
+        assert len(measured) > 0.1 * span_c, f'{len(measured)} roll measurements heard'
         assert all(b > a for a, b in zip(measured, measured[1:]))
         kept_running(rig, t_c, t_c_end, ctrl_before, 'reordered samples')
         assert peak <= 2.0 * baseline + 1.0
@@ -802,10 +812,13 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
         rec_measured = [s for s, _ in bag_rows(bag, '/roll/measured', lambda m: m.vector.x)]
         assert all(b > a for a, b in zip(rec_measured, rec_measured[1:]))
         assert not [s for s in rec_measured if t_b <= s <= t_b_end]
-        assert all(s - small // 2 in stamps for s in rec_measured
-                   if t_a <= s <= t_a_end)
+        rec_a = [s for s in rec_measured if t_a <= s <= t_a_end]
+        assert len(rec_a) > 0.3 * (t_a_end - t_a) / NS / PERIOD_S
+        assert all(s - small // 2 in stamps for s in rec_a)
         applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
-        assert all(u == 0.0 for s, u in applied if t_zero <= s <= t_b_end)
+        stopped = [u for s, u in applied if t_zero <= s <= t_b_end]
+        assert len(stopped) > 0.5 * (t_b_end - t_zero) / NS / PERIOD_S
+        assert all(u == 0.0 for u in stopped)
     finally:
         for side in ('left', 'right'):
             proc = rig.node(f'lvdt_{side}')
@@ -882,7 +895,8 @@ def test_estimator_killed_the_controller_watchdog_stops_the_motor(
                                        _joint('his_motor', 'velocity')) if s >= t_zero]
     assert len(recorded) >= 0.5 * len(zeros) and all(u == 0.0 for u in recorded)
     applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
-    assert all(u == 0.0 for s, u in applied if s >= t_zero)
+    after = [u for s, u in applied if s >= t_zero]
+    assert len(after) > 10 and all(u == 0.0 for u in after)
     assert any(n == 'lqr_controller' and lv == ERROR and m == CTRL_STALE
                for n, lv, m in bag_diags(bag))
     rig.restart('estimator', rig.start_estimator)
@@ -929,7 +943,8 @@ def test_controller_killed_the_rig_command_timeout_stops_the_motor(
     recorded = bag_rows(bag, '/actuator/speed_cmd', _joint('his_motor', 'velocity'))
     assert recorded and max(s for s, _ in recorded) <= t_kill
     applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
-    assert all(u == 0.0 for s, u in applied if s >= t_zero)
+    after = [u for s, u in applied if s >= t_zero]
+    assert len(after) > 10 and all(u == 0.0 for u in after)
     assert any(u != 0.0 for s, u in applied if last_cmd < s < t_zero)
     assert any(n == 'sim_rig: rig' and lv == WARN and m == RIG_TIMEOUT
                for n, lv, m in bag_diags(bag))
