@@ -71,10 +71,11 @@ def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 5.0,
     rig = SimRigNode(context=ctx, parameter_overrides=[
         Parameter('model_file', value=str(model)), Parameter('publish_clock', value=True),
         Parameter('real_time_factor', value=rtf)])
-    # Roll from the rig's ground truth: the test needs no estimator.
+    # Roll from the rig's ground truth: the test needs no estimator. The sweep excites once
+    # the rig and the probe both listen: the probe hears every moment it sends.
     params = dict(roll_topic='sim/truth', roll_type='joint_state', count=3, f_min_hz=0.7,
                   f_max_hz=2.5, settle_min_s=2.0, measure_periods=3, measure_min_s=1.0,
-                  ramp_max_s=0.5, output_dir=str(tmp_path / 'fvi'))
+                  ramp_max_s=0.5, output_dir=str(tmp_path / 'fvi'), min_subscribers=2)
     params.update(overrides)
     fvi = FviSweepNode(context=ctx, parameter_overrides=[
         Parameter('use_sim_time', value=True)] + [
@@ -90,7 +91,8 @@ def test_node_identifies_the_plant(ros_context: Any, executor: Any, tmp_path: Pa
     rig, fvi, probe = start(ros_context, executor, tmp_path, input_source='joint_state',
                             **{'fit.weighting': 'relative'})
     assert probe.transition(Transition.TRANSITION_CONFIGURE)
-    # Configured but not active: the rig must not move.
+    # Configured but not active: the rig must not move (the probe listens: not vacuous).
+    assert spin_until(executor, lambda: fvi._pub_moment.get_subscription_count() >= 2, 10.0)
     spin_until(executor, lambda: False, 0.5)
     assert probe.moment == [] and rig.rig.t_ns > 2 * 10**8
     assert probe.transition(Transition.TRANSITION_ACTIVATE)
