@@ -16,3 +16,5 @@ lqr_controller:
     integral_limit_rad_s: 0.5
     estimate_timeout_s: 0.05
     actuator_timeout_s: 0.1
+    estimate_max_age_s: 0.05         # older on arrival: dropped, never a command
+    future_stamp_tolerance_s: 0.02   # inputs stamped further ahead of the clock: refused

@@ -16,6 +16,7 @@ lvdt_left:
     dropout_timeout_s: 0.2             # 40 sample periods without a reading: dropout
     spike_threshold_m: 0.01            # > 0.5 m x 1 rad/s / 200 Hz + 6 sqrt(2) x 0.1 mm
     recovery_samples: 5                # sane readings withheld after a fault
+    future_stamp_tolerance_s: 0.02     # raw samples stamped further ahead: refused
     calibration:
       model: linear                    # linear or polynomial
       gain_m_per_v: 0.01               # 1 / (100 V/m)
@@ -40,6 +41,7 @@ lvdt_right:
     dropout_timeout_s: 0.2
     spike_threshold_m: 0.01
     recovery_samples: 5
+    future_stamp_tolerance_s: 0.02
     calibration:
       model: linear
       gain_m_per_v: 0.01

@@ -29,3 +29,4 @@ roll_estimator:
     measurement_timeout_s: 0.05         # then predict only
     invalid_timeout_s: 0.5              # then estimate_valid = 0
     predict_rate_hz: 100.0              # predictions while measurements are missing
+    future_stamp_tolerance_s: 0.02      # inputs stamped further ahead of the clock: refused

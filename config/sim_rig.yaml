@@ -11,6 +11,7 @@ sim_rig:
     disturbance_timeout_s: 0.5
     lockstep: false                    # sim time: wait for the command of each sample
     lockstep_timeout_s: 0.1            # wall seconds, then step on (counted as a miss)
+    future_stamp_tolerance_s: 0.02     # commands/disturbances stamped further ahead: refused
     actuator:                          # (interp.) motor + 5 mm/rev ball screw
       speed_time_constant_s: 0.01
       max_speed_rad_s: 314.0           # 3000 rpm

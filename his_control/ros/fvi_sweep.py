@@ -39,12 +39,13 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from his_control.analysis.fvi_report import Results, write_results
-from his_control.core.errors import ConfigError, HisControlError
+from his_control.core.errors import ConfigError, HisControlError, MessageError
 from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan, check_plan
 from his_control.core.model_io import PlantModel, load_model
 from his_control.resources import config_path
 from his_control.ros.lifecycle import ManagedNode
-from his_control.ros.msgs import STATE_QOS, diag_status, ns_to_stamp, stamp_to_ns
+from his_control.ros.msgs import (STATE_QOS, RefusalLog, diag_status, joint_value, ns_to_stamp,
+                                  stamp_to_ns, vector_x)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -84,12 +85,6 @@ def check_output_dir(path: str) -> None:
                           f'{exc.strerror or exc}') from None
 
 
-def _joint_value(msg: JointState, joint: str, field: str) -> float:
-    """``position`` or ``effort`` of ``joint``; KeyError / IndexError when absent."""
-    values = getattr(msg, field)
-    return float(values[list(msg.name).index(joint)])
-
-
 class FviSweepNode(ManagedNode):
     """Runs an :class:`FviSession` on the node clock and converts to and from messages."""
 
@@ -107,6 +102,7 @@ class FviSweepNode(ManagedNode):
         self._timer = None
         self._last_event = 'idle'
         self._level = DiagnosticStatus.OK
+        self._refusals = RefusalLog(self.get_logger())
         self._ticks = 0
         self.pub_progress = self.create_publisher(DiagnosticStatus, 'fvi/progress', STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
@@ -207,15 +203,18 @@ class FviSweepNode(ManagedNode):
 
     # --- inputs ----------------------------------------------------------------------------
     def _on_roll_vector(self, msg: Vector3Stamped) -> None:
-        self._roll(stamp_to_ns(msg.header.stamp), float(msg.vector.x))
+        try:
+            value = vector_x(msg)
+        except MessageError as exc:
+            self._refusals.note(f'roll on {self.binding.value.roll_topic}', exc)
+            return
+        self._roll(stamp_to_ns(msg.header.stamp), value)
 
     def _on_roll_joint(self, msg: JointState) -> None:
         try:
-            value = _joint_value(msg, self.binding.value.roll_joint, 'position')
-        except (ValueError, IndexError):
-            self.get_logger().warning(f'no joint {self.binding.value.roll_joint!r} position '
-                                      f'on {self.binding.value.roll_topic}',
-                                      throttle_duration_sec=5.0)
+            value = joint_value(msg, self.binding.value.roll_joint, 'position')
+        except MessageError as exc:
+            self._refusals.note(f'roll on {self.binding.value.roll_topic}', exc)
             return
         self._roll(stamp_to_ns(msg.header.stamp), value)
 
@@ -233,8 +232,9 @@ class FviSweepNode(ManagedNode):
         if self.session is None:
             return
         try:
-            value = _joint_value(msg, self.binding.value.input_joint, 'effort')
-        except (ValueError, IndexError):
+            value = joint_value(msg, self.binding.value.input_joint, 'effort')
+        except MessageError as exc:
+            self._refusals.note(f'moment on {self.binding.value.input_topic}', exc)
             return
         self.session.on_input(stamp_to_ns(msg.header.stamp), value)
         self._handle(self.session.drain_events())
@@ -336,7 +336,7 @@ class FviSweepNode(ManagedNode):
             'frequency_hz': f'{pr.f_hz:.6g}' if math.isfinite(pr.f_hz) else 'multisine',
             'amplitude_nm': f'{pr.amplitude_nm:.6g}', 'time_left_s': f'{pr.time_left_s:.1f}',
             'points': pr.points, 'peak_roll_deg': f'{pr.peak_roll_deg:.4f}',
-            'reason': pr.reason,
+            'reason': pr.reason, 'malformed_messages': self._refusals.malformed,
             'output': str(self.results.folder) if self.results is not None else ''}
         status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)
         self.pub_progress.publish(status)
