@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from numpy.typing import NDArray
 from his_control import __version__
 from his_control.analysis.chain_replay import TOPICS as REPLAY_TOPICS
 from his_control.analysis.chain_replay import replay_chain
+from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core.errors import HisControlError
 from his_control.core.lvdt import roll_from_displacements
 from his_control.core.metrics import ResponseMetrics, response_metrics
@@ -92,11 +94,39 @@ class DropResult:
     description: str = ''
     damage: list[str] = field(default_factory=list)
     extra: dict[str, Series] = field(default_factory=dict)
+    #: Stretches with no roll sample after the drop: (start s after the drop, length s).
+    gaps: list[tuple[float, float]] = field(default_factory=list)
+    #: Why the peak and/or the settling time are not measured ('' when they are).
+    incomplete: str = ''
+    peak_measured: bool = True
+    settling_measured: bool = True
+    #: The name in the table and of the PNG ('' : the bag's folder or file name).
+    name: str = ''
 
     @property
     def label(self) -> str:
-        """The bag's folder (or file) name."""
-        return self.bag.name or str(self.bag)
+        """The name in the table: the bag's folder (or file) name unless given another."""
+        return self.name or self.bag.name or str(self.bag)
+
+    @property
+    def marks(self) -> list[str]:
+        """What makes this record incomplete or damaged, for the table (empty: complete)."""
+        out = [self.incomplete] if self.incomplete else []
+        if self.damage or self.gaps:
+            what = []
+            if self.damage:
+                what.append(f'{len(self.damage)} damaged place(s) in the bag')
+            if self.gaps:
+                lost = sum(g[1] for g in self.gaps)
+                start, length = max(self.gaps, key=lambda g: g[1])
+                what.append(f'{len(self.gaps)} gap(s) after the drop, {lost:.2f} s of roll '
+                            f'missing (largest {length:.2f} s at {start:.2f} s)')
+            out.append('damaged: ' + '; '.join(what))
+            m = self.metrics
+            if m.settling_time_s is not None and any(
+                    abs(g[0] + g[1] - m.settling_time_s) < 1e-9 for g in self.gaps):
+                out.append('settling time follows a gap: it may be earlier')
+        return out
 
 
 def _stamp_ns(msg: Any, fallback: int) -> int:
@@ -290,8 +320,42 @@ def analyse(bag: Bag, window_s: float | None = None) -> DropResult:
                                final=level_deg if mode == 'release' else None)
     result = DropResult(bag.path, mode, source, t0, t_s, roll_deg, metrics,
                         description=bag.context.description, damage=notes)
+    _completeness(result)
     _actuator_and_pressure(bag, truth, result, t0, t1, notes)
     return result
+
+
+#: The settling time counts only when the record goes on this long within the band after it.
+CONFIRM_S = 1.0
+#: A stretch without roll samples longer than this many median sample intervals is a gap.
+GAP_FACTOR = 10.0
+
+
+def _completeness(r: DropResult) -> None:
+    """Mark what the record cannot tell: a peak it ends before, a settling it does not show
+    held for :data:`CONFIRM_S`, gaps (lost chunks) after the drop."""
+    t, y, m = r.t_s, r.roll_deg, r.metrics
+    dt = np.diff(t)
+    if dt.size:
+        nominal = float(np.median(dt))
+        big = np.flatnonzero(dt > max(GAP_FACTOR * nominal, 1e-3))
+        r.gaps = [(float(t[i]), float(dt[i])) for i in big]
+    end = float(t[-1])
+    k = int(np.argmax(np.abs(y)))
+    # Past the peak: the roll came back from it by more than the settling band.
+    passed = bool(np.any(np.abs(y[k:]) < abs(y[k]) - m.band)) if m.band > 0 else False
+    confirmed = m.settling_time_s is not None and end - m.settling_time_s >= CONFIRM_S
+    r.peak_measured = passed or confirmed
+    r.settling_measured = confirmed
+    if not r.peak_measured:
+        r.incomplete = (f'record ends {end:.2f} s after the drop: peak and settling not '
+                        'measured')
+    elif m.settling_time_s is None:
+        r.incomplete = f'record ends {end:.2f} s after the drop, before the roll settled'
+        r.settling_measured = True    # "not settled" within the record is a measurement
+    elif not confirmed:
+        r.incomplete = (f'record ends {end - m.settling_time_s:.2f} s after the roll entered '
+                        f'the band: settling not measured (needs {CONFIRM_S:g} s)')
 
 
 def _actuator_and_pressure(bag: Bag, truth: list[tuple[int, Any]], result: DropResult,
@@ -385,37 +449,94 @@ def table(results: Sequence[DropResult]) -> str:
     lines = [f'# Drop tests from bags (his_control {__version__})', '',
              '| bag | mode | source | peak roll (deg) | paper | 2 % settling (s) | paper | '
              'final (deg) | travel (mm) | motor speed (rad/s) | peak pressure (kPa) | '
-             'peak P1-P2 (kPa) |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|']
+             'peak P1-P2 (kPa) | record |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in results:
         m = r.metrics
         settle = _fmt(m.settling_time_s) if m.settling_time_s is not None else 'not settled'
+        peak = f'{m.peak:.3f}' if r.peak_measured else 'not measured'
+        final = f'{m.final:.3f}' if r.peak_measured else 'not measured'
+        if not r.settling_measured:
+            settle = 'not measured'
         paper_peak, paper_settle = PAPER[r.mode]
-        lines.append(f'| {r.label} | {r.mode} | {r.source} | {m.peak:.3f} | {paper_peak} | '
-                     f'{settle} | {paper_settle} | {m.final:.3f} | {_fmt(r.travel_mm)} | '
+        record = '; '.join(r.marks).replace('|', '/') or 'complete'
+        lines.append(f'| {r.label} | {r.mode} | {r.source} | {peak} | {paper_peak} | '
+                     f'{settle} | {paper_settle} | {final} | {_fmt(r.travel_mm)} | '
                      f'{_fmt(r.speed_rad_s)} | {_fmt(r.peak_pressure_kpa, 1)} | '
-                     f'{_fmt(r.peak_dp_kpa, 1)} |')
+                     f'{_fmt(r.peak_dp_kpa, 1)} | {record} |')
     lines += ['', 'Settling band: 2 % of the change from the initial to the final roll '
               '(step: of the final value; release: of the release angle). Paper figures: '
-              'passive rig (DESIGN.md section 1).']
+              'passive rig (DESIGN.md section 1). Record: complete, or why a figure is not '
+              f'measured (the record ends before the peak, or less than {CONFIRM_S:g} s '
+              'after the roll entered the band) and where the bag is damaged (figures '
+              'across a gap are from the samples either side of it).']
     return '\n'.join(lines) + '\n'
 
 
+def unique_labels(paths: Sequence[Path]) -> list[str]:
+    """Names for the bags, unique: the folder name, with as many parent folders as it takes
+    to tell two apart (``a/run``, ``b/run``); the same bag given twice gets `` (2)``."""
+    parts = [Path(p).resolve().parts for p in paths]
+    depth = [1] * len(paths)
+    while True:
+        labels = ['/'.join(q[-d:]) for q, d in zip(parts, depth)]
+        deeper = {j for j, label in enumerate(labels) if depth[j] < len(parts[j]) - 1 and any(
+            other == label and parts[k] != parts[j] for k, other in enumerate(labels))}
+        for j in deeper:
+            depth[j] += 1
+        if not deeper:
+            break
+    seen: dict[str, int] = {}
+    out = []
+    for label in labels:
+        seen[label] = seen.get(label, 0) + 1
+        out.append(label if seen[label] == 1 else f'{label} ({seen[label]})')
+    return out
+
+
+def _png_names(labels: Sequence[str]) -> list[str]:
+    """File names for the plots, one per label, never the same twice."""
+    out: list[str] = []
+    for label in labels:
+        base = re.sub(r'[^A-Za-z0-9.-]+', '_', label).strip('._')
+        name, n = base or 'bag', 2
+        while name.lower() in {o.lower() for o in out}:
+            name = f'{base}_{n}'
+            n += 1
+        out.append(name)
+    return [f'{name}.png' for name in out]
+
+
+#: The longest --window: beyond it a bag's times (int64 ns) overflow.
+MAX_WINDOW_S = 1e6
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Report on each bag; returns the exit code (1 if a bag gave nothing)."""
+    """Report on each bag; returns the exit code (2 if a bag gave nothing, or on bad input).
+
+    Nothing is written unless at least one bag gives a drop test, and then only into a new
+    folder (:mod:`his_control.analysis.output_dir`).
+    """
     parser = argparse.ArgumentParser(prog='his_drop_report',
                                      description=__doc__.split('\n')[0])
     parser.add_argument('bags', nargs='+', type=Path, help='bag folders or .mcap files')
-    parser.add_argument('--out', type=Path, default=Path('drop_report'),
-                        help='folder for the plots and drop_report.md (default ./drop_report)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='a new folder for the plots and drop_report.md (default '
+                        './drop_report, or the first free drop_report_N); never one that '
+                        'holds anything')
     parser.add_argument('--window', type=float, default=None,
                         help='seconds after the drop to analyse (default: to the end)')
     parser.add_argument('--replay-chain', action='store_true',
                         help='also replay each bag through the chain offline and compare the '
                         'roll estimate and command with the recorded ones')
     args = parser.parse_args(argv)
-    if args.window is not None and not (args.window > 0 and math.isfinite(args.window)):
-        parser.error('--window must be a positive number of seconds')
+    if args.window is not None and not (0 < args.window <= MAX_WINDOW_S):
+        parser.error(f'--window must be a positive number of seconds, at most {MAX_WINDOW_S:g}')
+    try:
+        out = plan_output_dir(args.out or Path('drop_report'), default=args.out is None)
+    except HisControlError as exc:
+        print(f'his_drop_report: {exc}', file=sys.stderr)
+        return 2
     results: list[DropResult] = []
     failed = 0
     for path in args.bags:
@@ -440,11 +561,21 @@ def main(argv: list[str] | None = None) -> int:
             failed += 1
             continue
         results.append(result)
-        png = plot(result, args.out / f'{result.label}.png')
-        print(f'his_drop_report: {result.label}: plot {png}', file=sys.stderr)
     if results:
+        for result, label in zip(results, unique_labels([r.bag for r in results])):
+            result.name = label
         text = table(results)
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / 'drop_report.md').write_text(text)
+        try:
+            make_output_dir(out)
+            for result, png in zip(results, _png_names([r.label for r in results])):
+                plot(result, out / png)
+                print(f'his_drop_report: {result.label}: plot {out / png}', file=sys.stderr)
+            (out / 'drop_report.md').write_text(text)
+        except HisControlError as exc:
+            print(f'his_drop_report: {exc}', file=sys.stderr)
+            return 2
+        except OSError as exc:
+            print(f'his_drop_report: cannot write {out}: {exc.strerror}', file=sys.stderr)
+            return 2
         print(text, end='')
-    return 1 if failed else 0
+    return 2 if failed else 0

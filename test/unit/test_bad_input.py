@@ -348,7 +348,7 @@ def test_drop_report_on_a_bag_of_unknown_types(tmp_path: Path,
     bag = _unknown_types_bag(tmp_path / 'unknown')
     before = snapshot(bag)
     out = tmp_path / 'out'
-    assert main([str(bag), '--out', str(out)]) == 1
+    assert main([str(bag), '--out', str(out)]) == 2      # unusable input (was 1, issue 13)
     captured = capfd.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err

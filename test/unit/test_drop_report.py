@@ -70,10 +70,11 @@ def test_nothing_readable_exits_non_zero(tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     junk = tmp_path / 'junk.mcap'
     junk.write_bytes(b'\x00' * 100)
-    assert main([str(junk), str(tmp_path / 'missing'), '--out', str(tmp_path / 'out')]) == 1
+    # Unusable input exits 2 (it was 1: the README says 2 for every tool; issue 13).
+    assert main([str(junk), str(tmp_path / 'missing'), '--out', str(tmp_path / 'out')]) == 2
     err = capsys.readouterr().err
     assert 'Traceback' not in err and len(err.strip().splitlines()) == 3
-    assert not (tmp_path / 'out' / 'drop_report.md').exists()
+    assert not (tmp_path / 'out').exists(), 'a refused input writes no output folder'
 
 
 def test_first_sudden_change_finds_a_step_in_noise() -> None:
@@ -139,3 +140,114 @@ def test_measured_release_is_timed_from_the_let_go(tmp_path: Path) -> None:
     assert r.metrics.final == pytest.approx(0.0, abs=0.01)        # the level before the lift
     # e^(-0.77 t) = 0.02 at 5.08 s: the 2 % band of the release angle.
     assert r.metrics.settling_time_s == pytest.approx(5.0, abs=0.25)
+
+
+# --- issue 13: incomplete and damaged records marked, unique names, bad arguments -----------
+
+def _cut_after_drop(path: Path, after_s: float) -> Path:
+    """The reference step bag, ending ``after_s`` after its drop."""
+    src = read_bag(STEP)
+    end = analyse(src).drop_ns + int(after_s * NS)
+    with BagWriter(path) as w:
+        for m in src.messages:
+            if m.log_time_ns <= end:
+                info = src.topics[m.topic]
+                w.write_message(m.topic, info.type_name, info.schema_text, m.data,
+                                m.log_time_ns)
+    return path
+
+
+def _row(out: str, label: str) -> list[str]:
+    rows = [line for line in out.splitlines() if line.startswith(f'| {label} |')]
+    assert len(rows) == 1, out
+    return [cell.strip() for cell in rows[0].strip('|').split('|')]
+
+
+def test_a_record_that_ends_after_the_drop_is_marked(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]
+                                                     ) -> None:
+    short = analyse(read_bag(_cut_after_drop(tmp_path / 'short', 0.025)))
+    # What the old report gave as a normal result: 0.037 deg peak, 0.02 s settling (issue 13).
+    assert short.metrics.peak == pytest.approx(0.037, abs=0.001)
+    assert short.metrics.settling_time_s == pytest.approx(0.02)
+    assert not short.peak_measured and not short.settling_measured
+    assert short.incomplete == (f'record ends {short.t_s[-1]:.2f} s after the drop: peak and '
+                                'settling not measured')
+    # Past the peak but not long enough after the band is entered: settling not measured.
+    mid = analyse(read_bag(_cut_after_drop(tmp_path / 'mid', 5.5)))
+    assert mid.peak_measured and not mid.settling_measured
+    assert 'settling not measured (needs 1 s)' in mid.incomplete
+    assert main([str(tmp_path / 'short'), str(tmp_path / 'mid'), str(STEP),
+                 '--out', str(tmp_path / 'out')]) == 0
+    out = capsys.readouterr().out
+    cells = _row(out, 'short')
+    assert cells[3] == cells[5] == cells[7] == 'not measured'
+    assert cells[-1] == short.incomplete
+    assert _row(out, 'mid')[3] == '4.560' and _row(out, 'mid')[5] == 'not measured'
+    assert _row(out, 'passive_step')[-1] == 'complete'
+    assert _row(out, 'passive_step')[5] == '5.00'
+
+
+def test_a_damaged_record_is_marked_in_the_table(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    bag = tmp_path / 'damaged'
+    shutil.copytree(STEP, bag)
+    f = next(bag.glob('*.mcap'))
+    raw = bytearray(f.read_bytes())
+    for k in range(len(raw) // 2, len(raw) // 2 + 64):
+        raw[k] ^= 0x5A
+    f.write_bytes(bytes(raw))
+    r = analyse(read_bag(bag))
+    assert len(r.gaps) == 1 and r.gaps[0][1] == pytest.approx(0.5, abs=0.02)
+    assert main([str(bag), '--out', str(tmp_path / 'out')]) == 0
+    record = _row(capsys.readouterr().out, 'damaged')[-1]
+    assert record.startswith('damaged: 1 damaged place(s) in the bag; 1 gap(s) after the '
+                             'drop, 0.50 s of roll missing')
+
+
+def test_bags_of_the_same_name_get_distinct_rows_and_plots(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]
+                                                           ) -> None:
+    shutil.copytree(STEP, tmp_path / 'a' / 'run')
+    shutil.copytree(RELEASE, tmp_path / 'b' / 'run')
+    out = tmp_path / 'out'
+    assert main([str(tmp_path / 'a' / 'run'), str(tmp_path / 'b' / 'run'), str(STEP), str(STEP),
+                 '--out', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert _row(text, 'a/run')[1] == 'step' and _row(text, 'b/run')[1] == 'release'
+    assert _row(text, 'passive_step')[1] == _row(text, 'passive_step (2)')[1] == 'step'
+    pngs = sorted(q.name for q in out.glob('*.png'))
+    assert pngs == ['a_run.png', 'b_run.png', 'passive_step.png', 'passive_step_2.png']
+
+
+@pytest.mark.parametrize('window', ['1e300', 'inf', '2e6'])
+def test_drop_report_huge_window_is_refused(tmp_path: Path, window: str,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main([str(STEP), '--window', window, '--out', str(tmp_path / 'out')])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert 'Traceback' not in err and '--window' in err.strip().splitlines()[-1]
+    assert not (tmp_path / 'out').exists()
+    assert main([str(STEP), '--window', '1e6', '--out', str(tmp_path / 'ok')]) == 0
+
+
+def test_drop_report_out_is_a_new_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / 'a_file'
+    afile.write_text('keep me\n')
+    for out, words in ((afile, 'is a file'), (afile / 'sub', 'is a file'),
+                       (STEP, 'already holds results')):
+        before = sorted(str(q) for q in tmp_path.rglob('*')), sorted(STEP.iterdir())
+        assert main([str(STEP), '--out', str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith('his_drop_report: ') and words in err[0]
+        assert (sorted(str(q) for q in tmp_path.rglob('*')), sorted(STEP.iterdir())) == before
+    assert afile.read_text() == 'keep me\n'
+    # The default folder, taken: the next free one beside it.
+    monkeypatch.chdir(tmp_path)
+    assert main([str(STEP)]) == 0
+    first = (tmp_path / 'drop_report' / 'drop_report.md').read_bytes()
+    assert main([str(RELEASE)]) == 0
+    assert (tmp_path / 'drop_report' / 'drop_report.md').read_bytes() == first
+    assert '| passive_release |' in (tmp_path / 'drop_report_2' / 'drop_report.md').read_text()
