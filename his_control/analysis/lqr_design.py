@@ -11,13 +11,15 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core import paper
-from his_control.core.errors import HisControlError
+from his_control.core.errors import HisControlError, ModelError
 from his_control.core.estimator import RollEstimatorParams, RollKalmanFilter
 from his_control.core.lqr import LqgLoop, LqrDesign, LqrDesignParams, design_lqr, lqg_loop
 from his_control.core.lti import TransferFunction
@@ -176,9 +178,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--estimator-config', default='roll_estimator.yaml')
     parser.add_argument('--sample-rate', type=float, default=200.0,
                         help='measurement rate, Hz (the rig publish rate)')
-    parser.add_argument('--out', type=Path, default=Path('report') / 'design')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='a new folder for the figures (default report/design, or the '
+                        'first free report/design_N); never one that holds anything')
     args = parser.parse_args(argv)
+    if not (math.isfinite(args.sample_rate) and args.sample_rate > 0):
+        parser.error('--sample-rate must be a positive number of Hz')
     try:
+        out = plan_output_dir(args.out or Path('report') / 'design', default=args.out is None)
         ctrl = load_node_yaml(config_path(args.controller_config), 'lqr_controller')
         design_params = from_flat(LqrDesignParams, {k[len('design.'):]: v for k, v in
                                                     ctrl.items() if k.startswith('design.')})
@@ -186,12 +193,28 @@ def main(argv: list[str] | None = None) -> int:
             config_path(args.estimator_config), 'roll_estimator'))
         model_file = args.model or ctrl.get('model_file', 'models/paper_t0.yaml')
         model = load_model(config_path(model_file))
-        results = design_both(model, design_params, est, args.sample_rate)
+        try:
+            with warnings.catch_warnings(), np.errstate(all='ignore'):
+                warnings.simplefilter('ignore', RuntimeWarning)
+                results = design_both(model, design_params, est, args.sample_rate)
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+            # Coefficients of wildly different sizes (1e+300): the solvers give up.
+            reason = ' '.join(str(exc).split())[:120] or type(exc).__name__
+            raise ModelError(f'the design failed numerically on model {model_file} '
+                             f'({reason}): rescale the model') from None
     except HisControlError as exc:
         print(f'his_lqr_design: {exc}', file=sys.stderr)
         return 2
+    try:
+        paths = plots(model, results, make_output_dir(out))
+    except HisControlError as exc:
+        print(f'his_lqr_design: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f'his_lqr_design: cannot write {out}: {exc.strerror}', file=sys.stderr)
+        return 2
     print(report(model, results))
-    for path in plots(model, results, args.out):
+    for path in paths:
         print(f'wrote {path}')
     return 0
 

@@ -208,6 +208,59 @@ def test_lqr_design_tool_refuses_and_writes_nothing(tmp_path: Path, case: str,
     assert not out.exists()
 
 
+@pytest.mark.parametrize('case', ['huge_coefficients', 'tiny_damping_huge', 'sample_rate_0',
+                                  'sample_rate_nan', 'out_is_a_file', 'out_holds_results'])
+def test_lqr_design_unusable_input_exits_2_without_a_traceback(
+        tmp_path: Path, case: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 13: numerical failures, bad rates and occupied outputs are one line, exit 2."""
+    from his_control.analysis.lqr_design import main
+    out = tmp_path / 'design'
+    args = ['--out', str(out)]
+    if case == 'huge_coefficients':
+        args += ['--model', str(_write_model(tmp_path, '[1.0e+300]', '[1.0, 1.0, 1.0e+300]'))]
+    elif case == 'tiny_damping_huge':
+        args += ['--model', str(_write_model(tmp_path, '[1.0]', '[1.0, 1.0e+200, 1.0]'))]
+    elif case.startswith('sample_rate'):
+        args += ['--sample-rate', '0' if case.endswith('0') else 'nan']
+    elif case == 'out_is_a_file':
+        out.write_text('keep\n')
+    else:
+        out.mkdir()
+        (out / 'lqr_bode.png').write_bytes(b'an earlier figure')
+    before = snapshot(tmp_path)
+    if case.startswith('sample_rate'):
+        with pytest.raises(SystemExit) as exit_:
+            main(args)
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert '--sample-rate' in err[-1]
+    else:
+        assert main(args) == 2
+        captured = capsys.readouterr()
+        err = captured.err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith('his_lqr_design: '), captured.err
+        words = {'huge_coefficients': 'failed numerically', 'tiny_damping_huge': 'failed',
+                 'out_is_a_file': 'is a file', 'out_holds_results': 'already holds results'}
+        assert words[case] in err[0], err[0]
+        assert captured.out == ''
+    assert snapshot(tmp_path) == before
+    if case in ('huge_coefficients', 'tiny_damping_huge', 'sample_rate_0', 'sample_rate_nan'):
+        assert not out.exists()
+
+
+def test_lqr_design_default_folder_is_never_overwritten(tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    from his_control.analysis.lqr_design import main
+    monkeypatch.chdir(tmp_path)
+    assert main([]) == 0
+    first = snapshot(tmp_path / 'report' / 'design')
+    assert sorted(first) == ['lqr_bode.png', 'lqr_poles.png']
+    assert main([]) == 0
+    assert snapshot(tmp_path / 'report' / 'design') == first
+    second = sorted(snapshot(tmp_path / 'report' / 'design_2'))
+    assert second == ['lqr_bode.png', 'lqr_poles.png']
+
+
 # --- his_fvi_analyze -------------------------------------------------------------------------
 def _points(folder: Path) -> Path:
     """A small valid points.csv of T0 (SI), in ``folder``."""
