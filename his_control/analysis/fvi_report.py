@@ -491,7 +491,8 @@ def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviPar
 def _load_params(path: Path | None) -> FviParams:
     if path is None or not path.exists():
         return FviParams()
-    return from_flat(FviParams, load_node_yaml(path, NODE))
+    return from_flat(FviParams, load_node_yaml(
+        path, NODE, lambda line: print(f'his_fvi_analyze: warning: {line}', file=sys.stderr)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -169,6 +169,10 @@ def plots(model: PlantModel, results: list[PresetResult], out: Path) -> list[Pat
     return [bode, poles]
 
 
+def _warn(line: str) -> None:
+    print(f'his_lqr_design: warning: {line}', file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns the exit code."""
     parser = argparse.ArgumentParser(prog='his_lqr_design', description=__doc__.split('\n')[0])
@@ -186,11 +190,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--sample-rate must be a positive number of Hz')
     try:
         out = plan_output_dir(args.out or Path('report') / 'design', default=args.out is None)
-        ctrl = load_node_yaml(config_path(args.controller_config), 'lqr_controller')
+        ctrl = load_node_yaml(config_path(args.controller_config), 'lqr_controller', _warn)
         design_params = from_flat(LqrDesignParams, {k[len('design.'):]: v for k, v in
                                                     ctrl.items() if k.startswith('design.')})
         est = from_flat(RollEstimatorParams, load_node_yaml(
-            config_path(args.estimator_config), 'roll_estimator'))
+            config_path(args.estimator_config), 'roll_estimator', _warn))
         model_file = args.model or ctrl.get('model_file', 'models/paper_t0.yaml')
         model = load_model(config_path(model_file))
         try:

@@ -9,9 +9,11 @@ Nested dataclass fields give dotted parameter names (``actuator.max_speed_rad_s`
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
+import warnings
 from pathlib import Path
-from typing import Any, Mapping, TypeVar
+from typing import Any, Callable, Iterable, Mapping, TypeVar
 
 from his_control.core.errors import ConfigError
 from his_control.core.yaml_io import YamlError, load_yaml_file
@@ -187,12 +189,52 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
-def load_node_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
+#: The package's node names: a parameter file may hold sections for several of them
+#: (``lvdt_driver.yaml``: ``lvdt_left``, ``lvdt_right``), so none is taken for a typo.
+PACKAGE_NODES = ('sim_rig', 'lvdt_driver', 'lvdt_left', 'lvdt_right', 'roll_estimator',
+                 'lqr_controller', 'fvi_sweep', 'mcap_recorder', 'bag_player', 'control_loop')
+
+
+class ParamFileWarning(UserWarning):
+    """A parameter file holds a section that looks meant for this node but is not read."""
+
+
+def misspelled_sections(keys: Iterable[Any], node_name: str,
+                        matched: Iterable[str] = ()) -> list[str]:
+    """One line per section key of a parameter file that looks like a misspelling of
+    ``node_name`` (``sim_rigg`` for ``sim_rig``): rclpy and the offline loader skip it
+    silently, so every parameter under it is lost.
+
+    ``node_name`` may be fully qualified (``/ns/sim_rig``); ``matched``: keys that were read
+    for the node. A key that is another node of the package, or not close to the node's
+    name (difflib ratio below 0.8), is left alone.
+    """
+    bare = node_name.rstrip('/').rsplit('/', 1)[-1]
+    names = {node_name, '/' + node_name.lstrip('/'), bare, '/' + bare, '/**'}
+    skip = set(matched) | names | set(PACKAGE_NODES) | {'/' + n for n in PACKAGE_NODES}
+    out = []
+    for key in keys:
+        if not isinstance(key, str) or key in skip:
+            continue
+        last = key.rstrip('/').rsplit('/', 1)[-1]
+        if last == bare or last in PACKAGE_NODES:
+            continue    # a section for a node of that name in another namespace
+        if difflib.SequenceMatcher(None, last, bare).ratio() >= 0.8:
+            shown = key if len(key) <= 60 else key[:57] + '...'
+            out.append(f'section {shown!r} is not read for node {node_name!r} (did you mean '
+                       f'{bare!r}?): its parameters are ignored')
+    return out
+
+
+def load_node_yaml(path: str | Path, node_name: str,
+                   warn: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Read the ``ros__parameters`` of ``node_name`` from a ROS 2 parameter file, flattened.
 
     Accepts the node name with or without a leading slash, and the ``/**`` wildcard. A file
     that cannot be read, is not YAML, is not a mapping of node names, or has no section for
-    ``node_name`` raises ConfigError (one line: the file and the reason).
+    ``node_name`` raises ConfigError (one line: the file and the reason). A section whose key
+    looks like a misspelling of ``node_name`` (:func:`misspelled_sections`) is reported, one
+    line each, to ``warn`` (default: ``warnings.warn`` with :class:`ParamFileWarning`).
     """
     path = Path(path)
     try:
@@ -213,8 +255,16 @@ def load_node_yaml(path: str | Path, node_name: str) -> dict[str, Any]:
                 section.get('ros__parameters'), Mapping):
             raise ConfigError(f'parameter file {path}: {key} has no ros__parameters mapping')
         params.update(_flatten(section['ros__parameters']))
+    typos = misspelled_sections(doc, node_name)
     if not found:
-        sections = ', '.join(str(k) for k in doc) or 'none'
+        keys = [str(k)[:60] for k in list(doc)[:10]]
+        sections = ', '.join(keys) + (f' and {len(doc) - 10} more' if len(doc) > 10 else '')
+        hint = f'; {typos[0]}' if typos else ''
         raise ConfigError(f'parameter file {path}: no section for node {node_name} '
-                          f'(sections: {sections})')
+                          f'(sections: {sections or "none"}){hint}')
+    for line in typos:
+        if warn is not None:
+            warn(f'parameter file {path}: {line}')
+        else:
+            warnings.warn(f'parameter file {path}: {line}', ParamFileWarning, stacklevel=2)
     return params

@@ -20,6 +20,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from his_control.core.errors import ConfigError, HisControlError
+from his_control.core.params import misspelled_sections
+from his_control.core.yaml_io import YamlError, load_yaml_file
 from his_control.core.params import Params, flat_fields, from_flat, to_flat
 
 P = TypeVar('P', bound=Params)
@@ -54,6 +56,41 @@ def check_overrides(node: Node) -> None:
     raise ConfigError(f'unknown parameter(s) {", ".join(hints)} for node '
                       f'{node.get_fully_qualified_name()}: not declared by it (a typo, or a '
                       'section of the parameter file meant for another node?)')
+
+
+def params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` paths of the ``--ros-args`` parts of ``argv``."""
+    out: list[str] = []
+    ros = False
+    for i, arg in enumerate(argv):
+        if arg == '--ros-args':
+            ros = True
+        elif arg == '--':
+            ros = False
+        elif ros and arg == '--params-file' and i + 1 < len(argv):
+            out.append(argv[i + 1])
+    return out
+
+
+def warn_misspelled_sections(node: Node, argv: list[str] | None = None) -> list[str]:
+    """Warn (one line each) about sections of the node's ``--params-file`` files whose key
+    looks like a misspelling of the node's name (``sim_rigg:``): rclpy skips them silently.
+
+    Reads the files given on the command line (``argv``, default ``sys.argv``) with the
+    bounded loader; an unreadable file is rclpy's to refuse. Returns the lines warned.
+    """
+    lines: list[str] = []
+    for path in params_files(sys.argv if argv is None else argv):
+        try:
+            doc = load_yaml_file(path)
+        except YamlError:
+            continue
+        if isinstance(doc, dict):
+            lines += [f'parameter file {path}: {line}' for line in misspelled_sections(
+                doc, node.get_fully_qualified_name())]
+    for line in lines:
+        node.get_logger().warning(line)
+    return lines
 
 
 def _descriptor(name: str, f: dataclasses.Field[Any], value: Any,
@@ -121,6 +158,7 @@ class ParamBinding(Generic[P]):
         self.value: P = from_flat(cls, values, prefix)
         if refuse_unknown:
             check_overrides(node)
+        warn_misspelled_sections(node)
         self._names = set(defaults)
         node.add_on_set_parameters_callback(self._on_set)
 
