@@ -80,8 +80,13 @@ def test_the_composed_loop_closes_the_loop(kind: str, domain: Any, ros_context: 
             proc.log_tail()
         graph.check_alive()
     samples = [s for _, s in sources[-400:]]
-    steps = set(b - a for a, b in zip(samples, samples[1:]))
-    assert steps == {5_000_000}, f'commands skipped or repeated samples: {sorted(steps)[:5]}'
+    steps = [b - a for a, b in zip(samples, samples[1:])]
+    assert all(s > 0 and s % 5_000_000 == 0 for s in steps), \
+        f'commands repeated, out of order or off the samples: {sorted(set(steps))[:5]}'
+    # The controller takes the newest estimate only (issue 13: never work through a
+    # backlog): a sample superseded before it got to it has no command of its own.
+    skipped = sum(s // 5_000_000 - 1 for s in steps)
+    assert skipped <= 20, f'{skipped} of 400 samples without a command'
     lag = [c - s for c, s in sources[-400:]]
     assert 0 < min(lag) and max(lag) < 50_000_000, 'a command issued before its sample or stale'
     traced = set(c for c, _ in sources[-400:])
