@@ -98,6 +98,20 @@ class LqrController:
         self.params = params
         self.design = design
 
+    def reset(self) -> None:
+        """Forget the run-time state: roll integral, last estimate, last piston position.
+
+        For a (re)activation: what came in while the commands went nowhere must not drive
+        the first ones (an integral wound up meanwhile would kick the actuator). The next
+        commands are 'stale' / 'no_actuator' stops until fresh inputs arrive; counts stay.
+        """
+        self.integral = 0.0
+        self._last_est_ns = None
+        self._last_seen_ns = None
+        self._last_roll = 0.0
+        self._piston_m = None
+        self._piston_ns = None
+
     def offer_piston(self, piston_m: float, stamp_ns: int) -> None:
         """The measured piston position (m); SampleError when non-finite."""
         if not math.isfinite(piston_m):

@@ -117,15 +117,16 @@ class RollEstimatorParams(Params):
     """Everything the roll estimator is configured by (node ``roll_estimator``)."""
 
     model_file: str = param('models/paper_t0.yaml', 'plant model file (relative paths are '
-                            'looked up in the package config folder); read at start only')
+                            'looked up in the package config folder); read at start only',
+                            read_only=True)
     lever_arm_m: float = param(0.5, 'distance of each LVDT from the roll centre; must match '
-                               'the rig', lo=0.01, hi=5.0)
+                               'the rig', lo=0.01, hi=5.0, read_only=True)
     moment_gain_nm_per_m: float = param(1630.0, 'anti-roll moment of the HIS actuator per '
                                         'metre of piston travel; must match the rig',
-                                        lo=0.0, lo_open=True, hi=1e7)
+                                        lo=0.0, lo_open=True, hi=1e7, read_only=True)
     lead_m_per_rev: float = param(0.005, 'ball-screw lead: piston travel per motor turn '
                                   '(piston speed from a motor speed command)',
-                                  lo=0.0, lo_open=True, hi=0.1)
+                                  lo=0.0, lo_open=True, hi=0.1, read_only=True)
     piston_speed_source: str = param('state', 'speed used to extrapolate the piston past its '
                                      'last sample: state (his_piston velocity, else the '
                                      'command), command (lead / 2 pi x motor speed command), '
@@ -135,7 +136,7 @@ class RollEstimatorParams(Params):
                                        'past its last sample, then held', lo=0.0, hi=1.0)
     piston_range_m: float = param(0.1, 'piston positions beyond +/- this are refused as '
                                   'faulty; extrapolation is clamped to it',
-                                  lo=0.0, lo_open=True, hi=1.0)
+                                  lo=0.0, lo_open=True, hi=1.0, read_only=True)
     pair_tolerance_s: float = param(0.001, 'left and right samples are paired when their '
                                     'stamps differ by at most this', lo=0.0, hi=0.1)
     measurement_noise_rad: float = param(DEFAULT_MEASUREMENT_NOISE_RAD, 'measured roll noise, '
@@ -145,7 +146,8 @@ class RollEstimatorParams(Params):
                                            'sqrt of its spectral density, N*m*sqrt(s)',
                                            lo=0.0, hi=1e5)
     estimate_disturbance: bool = param(True, 'estimate the roll actuator moment as a '
-                                       'random-walk state (the drop test is a step of it)')
+                                       'random-walk state (the drop test is a step of it)',
+                                       read_only=True)
     disturbance_random_walk_nm_per_sqrt_s: float = param(
         10.0, 'random-walk intensity of the disturbance moment, N*m/sqrt(s)', lo=0.0, hi=1e6)
     initial_roll_sigma_rad: float = param(0.1, 'initial 1 sigma of x1 (roll angle)',
@@ -186,7 +188,7 @@ class RollEstimatorParams(Params):
                                      'estimate is flagged invalid', lo=1e-3, hi=60.0)
     predict_rate_hz: float = param(100.0, 'rate of predictions while measurements are '
                                    'missing; also the longest prediction sub-step',
-                                   lo=1.0, hi=10000.0)
+                                   lo=1.0, hi=10000.0, read_only=True)
     future_stamp_tolerance_s: float = param(0.02, 'a sample, actuator state or command stamped '
                                             'more than this ahead of the node clock is '
                                             'refused (counted)', lo=0.0, hi=1.0,

@@ -127,7 +127,7 @@ class FviParams(Params):
                                  '(empty: none)')
     output_dir: str = param('bags/fvi', 'results go to <output_dir>/<timestamp>/')
     autostart: bool = param(False, 'configure and activate at start-up (no lifecycle '
-                            'manager needed); the rig moves at once')
+                            'manager needed); the rig moves at once', read_only=True)
     fit: FitParams = nested(FitParams)
 
     def check(self) -> None:

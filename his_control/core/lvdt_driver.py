@@ -159,11 +159,12 @@ class LvdtDriverParams(Params):
     """
 
     side: str = param('auto', 'which LVDT: left, right, or auto (from the node name '
-                      'lvdt_left / lvdt_right)', choices=SIDES)
+                      'lvdt_left / lvdt_right)', choices=SIDES, read_only=True)
     backend: str = param('topic', 'where readings come from: topic (lvdt/<side>/raw), iio '
-                         '(Linux IIO ADC) or serial (text lines from a DAQ)', choices=BACKENDS)
+                         '(Linux IIO ADC) or serial (text lines from a DAQ)', choices=BACKENDS,
+                         read_only=True)
     sample_rate_hz: float = param(200.0, 'nominal sample rate: iio is polled at it, the serial '
-                                  'port read at twice it', lo=1.0, hi=10000.0)
+                                  'port read at twice it', lo=1.0, hi=10000.0, read_only=True)
     stroke_m: float = param(0.1, 'measuring range either side of zero: beyond is out of stroke',
                             lo=0.0, lo_open=True, hi=2.0)
     stuck_time_s: float = param(0.5, 'no change above stuck_tolerance_m for this long: stuck',
@@ -183,8 +184,8 @@ class LvdtDriverParams(Params):
                                             '(counted), never published', lo=0.0, hi=1.0,
                                             read_only=True)
     calibration: CalibrationParams = nested(CalibrationParams)
-    iio: IioParams = nested(IioParams)
-    serial: SerialParams = nested(SerialParams)
+    iio: IioParams = nested(IioParams, read_only=True)
+    serial: SerialParams = nested(SerialParams, read_only=True)
 
     def check(self) -> None:
         period_s = 1.0 / self.sample_rate_hz

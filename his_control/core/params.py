@@ -34,9 +34,14 @@ def param(default: Any, description: str, *, lo: float | None = None,
     return dataclasses.field(default=default, metadata=meta)
 
 
-def nested(cls: type[Params]) -> Any:
-    """Declare a field holding a nested parameter group (dotted names ``field.sub``)."""
-    return dataclasses.field(default_factory=cls, metadata={'nested': cls})
+def nested(cls: type[Params], *, read_only: bool = False) -> Any:
+    """Declare a field holding a nested parameter group (dotted names ``field.sub``).
+
+    ``read_only``: every parameter of the group takes effect only at start (as
+    ``param(..., read_only=True)`` on each of its fields).
+    """
+    return dataclasses.field(default_factory=cls,
+                             metadata={'nested': cls, 'read_only': read_only})
 
 
 def _nested_type(f: dataclasses.Field[Any]) -> type[Params] | None:
@@ -126,6 +131,21 @@ def flat_fields(cls: type[Params], prefix: str = '') -> dict[str, dataclasses.Fi
             out.update(flat_fields(t, f'{prefix}{f.name}.'))
         else:
             out[prefix + f.name] = f
+    return out
+
+
+def read_only_names(cls: type[Params], prefix: str = '') -> set[str]:
+    """Dotted names of the parameters that take effect only at start: fields marked
+    ``read_only``, and every field of a group marked so (``nested(..., read_only=True)``)."""
+    out: set[str] = set()
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        t = _nested_type(f)
+        name = prefix + f.name
+        if t is not None:
+            out |= set(flat_fields(t, name + '.')) if f.metadata.get('read_only') else \
+                read_only_names(t, name + '.')
+        elif f.metadata.get('read_only'):
+            out.add(name)
     return out
 
 

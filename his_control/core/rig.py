@@ -94,34 +94,37 @@ class SimRigParams(Params):
     """Everything the simulated rig is configured by (node ``sim_rig``)."""
 
     model_file: str = param('models/paper_t0.yaml', 'plant model file (relative paths are '
-                            'looked up in the package config folder)')
+                            'looked up in the package config folder)', read_only=True)
     plant: str = param('transfer_function', 'transfer_function: the model file; half_car: '
                        'the 8-state roll-plane half-car (half_car.*), model file unused',
-                       choices=PLANTS)
-    physics_rate_hz: float = param(1000.0, 'physics step rate', lo=10.0, hi=100000.0)
+                       choices=PLANTS, read_only=True)
+    physics_rate_hz: float = param(1000.0, 'physics step rate', lo=10.0, hi=100000.0,
+                                   read_only=True)
     publish_rate_hz: float = param(200.0, 'rate of LVDT samples and every other output',
-                                   lo=1.0, hi=10000.0)
+                                   lo=1.0, hi=10000.0, read_only=True)
     real_time_factor: float = param(1.0, 'sim seconds per wall second (needs publish_clock '
-                                    'when not 1)', lo=0.01, hi=1000.0)
+                                    'when not 1)', lo=0.01, hi=1000.0, read_only=True)
     publish_clock: bool = param(False, 'publish /clock from sim time (for use_sim_time '
-                                'nodes and faster than real time)')
+                                'nodes and faster than real time)', read_only=True)
     disturbance_timeout_s: float = param(0.5, 'a disturbance moment older than this is '
-                                         'dropped to zero', lo=1e-3, hi=100.0)
+                                         'dropped to zero', lo=1e-3, hi=100.0, read_only=True)
     lockstep: bool = param(False, 'sim time only: after each sample wait for a speed command '
                            'stamped at or after it before stepping on (a closed loop that '
-                           'runs faster than real time without the graph\'s latency)')
+                           'runs faster than real time without the graph\'s latency)',
+                           read_only=True)
     lockstep_timeout_s: float = param(0.1, 'lockstep: wall time to wait for the command, '
-                                      'then step on and count a miss', lo=1e-3, hi=10.0)
+                                      'then step on and count a miss', lo=1e-3, hi=10.0,
+                                      read_only=True)
     future_stamp_tolerance_s: float = param(0.02, 'a command or disturbance stamped more '
                                             'than this ahead of the rig\'s clock is refused',
-                                            lo=0.0, hi=1.0)
-    actuator: ActuatorParams = nested(ActuatorParams)
-    circuit: CircuitParams = nested(CircuitParams)
-    lvdt: LvdtSimParams = nested(LvdtSimParams)
+                                            lo=0.0, hi=1.0, read_only=True)
+    actuator: ActuatorParams = nested(ActuatorParams, read_only=True)
+    circuit: CircuitParams = nested(CircuitParams, read_only=True)
+    lvdt: LvdtSimParams = nested(LvdtSimParams, read_only=True)
     fault_left: LvdtFaultParams = nested(LvdtFaultParams)
     fault_right: LvdtFaultParams = nested(LvdtFaultParams)
     drop: DropParams = nested(DropParams)
-    half_car: HalfCarParams = nested(HalfCarParams)
+    half_car: HalfCarParams = nested(HalfCarParams, read_only=True)
 
     def check(self) -> None:
         ratio = self.physics_rate_hz / self.publish_rate_hz

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState, TimeReference
@@ -46,7 +47,9 @@ class LqrControllerNode(ManagedNode):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__('lqr_controller', **kwargs)
-        self.declare_parameter('autostart', False)
+        self.declare_parameter('autostart', False, ParameterDescriptor(
+            read_only=True, description='configure and activate at start (in the configured '
+            'mode: passive holds the actuator); otherwise wait for the lifecycle requests'))
         self.declare_parameter('publish_command_source', False, ParameterDescriptor(
             read_only=True, description='also publish actuator/speed_cmd/source: the stamp '
             'of the estimate behind each command (latency measurement)'))
@@ -65,7 +68,10 @@ class LqrControllerNode(ManagedNode):
         self._age: list[float] = []           # estimate age at command time, s, per period
         self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
-        self.create_timer(1.0, self._on_diagnostics)
+        # On the steady clock: /diagnostics must not go silent when sim time stalls (no
+        # /clock yet, or the clock source gone).
+        self.create_timer(1.0, self._on_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._configure_error = ''
         if self.get_parameter('autostart').value:
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
@@ -102,6 +108,12 @@ class LqrControllerNode(ManagedNode):
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.controller is not None:
+            # What came in while inactive (the integral, the last inputs) is not the loop
+            # this activation closes: start from nothing.
+            self.controller.reset()
+        self._last_cmd = Command(0.0, 'stale')
+        self._age.clear()
         self.get_logger().info(f'active: publishing commands (mode {self.binding.value.mode})')
         return super().on_activate(state)
 

@@ -1,4 +1,5 @@
-"""lqr_controller with real rclpy: lifecycle gating, modes, watchdog, run-time redesign."""
+"""lqr_controller with real rclpy: lifecycle gating and reset, modes, watchdog, run-time
+redesign (also through the parameter service), use_sim_time fixed at start."""
 from __future__ import annotations
 
 import time
@@ -9,7 +10,11 @@ from conftest import spin_until
 
 rclpy = pytest.importorskip('rclpy')
 
+import numpy as np  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
@@ -145,3 +150,109 @@ def test_command_stamps_stay_monotonic_across_a_watchdog_stop(ros_context: Any,
     stamps = [t for t, _ in h.cmds]
     assert all(b >= a for a, b in zip(stamps, stamps[1:]))
     assert any(abs(u) > 1.0 for _, u in h.cmds[n_stop:])   # the loop drives the motor again
+
+
+def test_activation_resets_the_integral_and_the_last_inputs(ros_context: Any,
+                                                            executor: Any) -> None:
+    """While configured but inactive the estimates still reach the controller (a roll of
+    0.03 rad for 0.6 s winds the integral up); activating must start from nothing, or the
+    first commands carry the wound-up integral."""
+    h = Harness(ros_context, executor, mode='active', integral_limit_rad_s=0.5)
+    assert h.ctrl.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    h.feed(0.6, roll=0.03)
+    assert h.cmds == []
+    c = h.ctrl.controller
+    assert h.ctrl.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    assert c.integral == 0.0
+    # The last inputs are forgotten too: no estimate since activation is a stale one, and
+    # no piston position yet means no drive.
+    now = h.ctrl.get_clock().now().nanoseconds
+    assert c.watchdog(now) is not None and c.watchdog(now).status == 'stale'
+    assert c.on_estimate(now, True, np.array([0.03, 0.0])).status == 'no_actuator'
+    # Once running again the integral only holds what came after the activation.
+    t0 = time.monotonic()
+    h.feed(0.2, roll=0.03)
+    elapsed = time.monotonic() - t0
+    assert 0.0 < c.integral <= 0.03 * (elapsed + 0.05)
+
+
+def _param_client(h: Harness) -> Any:
+    client = AsyncParameterClient(h.node, '/lqr_controller')
+    assert spin_until(h.executor, client.services_are_ready, 10.0)
+    return client
+
+
+def _set_remote(h: Harness, client: Any, params: list[Parameter]) -> list[Any]:
+    future = client.set_parameters(params)
+    assert spin_until(h.executor, future.done, 10.0)
+    return list(future.result().results)
+
+
+def test_q_diag_set_at_run_time_through_the_parameter_service(ros_context: Any,
+                                                              executor: Any) -> None:
+    """What ``ros2 param set`` does: the value arrives as a message (a double array is an
+    array.array on the node), and was refused as 'expected a list of numbers'; integer lists
+    and the empty list of a dump (sent as a bool array) are taken as doubles."""
+    h = Harness(ros_context, executor, autostart=True, mode='active')
+    client = _param_client(h)
+    q = [1.0, 1.0, 1e3, 1e6]
+    results = _set_remote(h, client, [
+        Parameter('design.q_diag', Parameter.Type.DOUBLE_ARRAY, q),
+        Parameter('design.preset', value='custom')])
+    assert [r.successful for r in results] == [True, True], [r.reason for r in results]
+    assert h.ctrl.binding.value.design.q_diag == q
+    assert abs(h.ctrl.controller.design.K[-1]) == pytest.approx(1000.0, rel=1e-6)
+    # An integer list (``ros2 param set ... "[1, 1, 100, 10000]"``) is a double list.
+    results = _set_remote(h, client, [
+        Parameter('design.q_diag', Parameter.Type.INTEGER_ARRAY, [1, 1, 100, 10000])])
+    assert results[0].successful, results[0].reason
+    assert h.ctrl.binding.value.design.q_diag == [1.0, 1.0, 100.0, 10000.0]
+    assert h.ctrl.get_parameter('design.q_diag').type_ == Parameter.Type.DOUBLE_ARRAY
+    assert abs(h.ctrl.controller.design.K[-1]) == pytest.approx(100.0, rel=1e-6)
+    # Back to a preset, then the dump's empty list (a bool array on the wire).
+    results = _set_remote(h, client, [Parameter('design.preset', value='moderate'),
+                                      Parameter('design.q_diag', Parameter.Type.BOOL_ARRAY,
+                                                [])])
+    assert [r.successful for r in results] == [True, True], [r.reason for r in results]
+    assert h.ctrl.binding.value.design.q_diag == []
+    assert h.ctrl.get_parameter('design.q_diag').type_ == Parameter.Type.DOUBLE_ARRAY
+    # Wrong values are still refused with the reason.
+    results = _set_remote(h, client, [
+        Parameter('design.q_diag', Parameter.Type.STRING_ARRAY, ['a'])])
+    assert not results[0].successful
+    results = _set_remote(h, client, [
+        Parameter('design.q_diag', Parameter.Type.DOUBLE_ARRAY, [1.0, float('nan')])])
+    assert not results[0].successful and 'finite' in results[0].reason
+
+
+def test_use_sim_time_is_refused_at_run_time_and_diagnostics_go_on(ros_context: Any,
+                                                                   executor: Any) -> None:
+    """Switched on at run time with no /clock, every command was stamped 0 (the rig refused
+    them) and /diagnostics went silent: it is read-only now."""
+    h = Harness(ros_context, executor, autostart=True, mode='active')
+    diags: list[Any] = []
+    h.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
+        s for s in m.status if s.name == 'lqr_controller'), 10)
+    client = _param_client(h)
+    result = _set_remote(h, client, [Parameter('use_sim_time', value=True)])[0]
+    assert not result.successful and 'read-only' in result.reason
+    assert h.ctrl.describe_parameter('use_sim_time').read_only
+    assert h.ctrl.get_parameter('use_sim_time').value is False
+    assert not h.ctrl.get_clock().ros_time_is_active
+    h.cmds.clear()
+    h.feed(0.3)
+    assert h.cmds and all(t > 10**18 for t, _ in h.cmds)       # wall-clock stamps
+    assert spin_until(executor, lambda: len(diags) >= 2, 10.0)
+
+
+def test_diagnostics_come_in_sim_time_before_any_clock(ros_context: Any,
+                                                       executor: Any) -> None:
+    """Started with use_sim_time and no /clock yet, the node clock stands at 0 and its
+    timers never fire; /diagnostics runs on the steady clock and still says how it is."""
+    h = Harness(ros_context, executor, use_sim_time=True)
+    diags: list[Any] = []
+    h.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
+        s for s in m.status if s.name == 'lqr_controller'), 10)
+    assert h.ctrl.get_clock().now().nanoseconds == 0
+    assert spin_until(executor, lambda: len(diags) >= 2, 10.0)
+    assert diags[-1].message == 'not configured'

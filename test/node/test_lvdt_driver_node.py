@@ -278,8 +278,8 @@ def test_invalid_parameter_changes_are_refused_with_a_reason(ros_context: Any,
             ('stuck_tolerance_m', 0.02, 'spike_threshold_m'),    # a cross-check
             ('calibration.gain_m_per_v', 0.0, 'gain'),
             ('calibration.model', 'cubic', 'calibration.model'),
-            ('backend', 'iio', 'restart'),                       # start-only
-            ('side', 'right', 'restart'),
+            ('backend', 'iio', 'read-only'),                     # start-only: read-only
+            ('side', 'right', 'read-only'),
             ('stuck_time_s', 1, 'type')):                        # an int for a double
         result = driver.set_parameters([Parameter(name, value=value)])[0]
         assert result.successful is False, name

@@ -188,9 +188,9 @@ def test_parameter_changes_are_checked(ros_context: Any, executor: Any) -> None:
     assert est.core.filter.R[0, 0] == pytest.approx(9e-8)
     assert est.core.params.gate_sigma == 4.0
     for name, value, reason in (('measurement_noise_rad', -1.0, 'measurement_noise_rad'),
-                                ('model_file', 'models/other.yaml', 'restart'),
+                                ('model_file', 'models/other.yaml', 'read-only'),
                                 ('invalid_timeout_s', 0.01, 'must exceed'),
-                                ('estimate_disturbance', False, 'restart')):
+                                ('estimate_disturbance', False, 'read-only')):
         (res,) = est.set_parameters([Parameter(name, value=value)])
         assert not res.successful and reason in res.reason, (name, res.reason)
     assert est.core.params.gate_sigma == 4.0 and est.get_parameter('gate_sigma').value == 4.0

@@ -126,7 +126,7 @@ def test_parameter_changes(ros_context: Any, executor: Any) -> None:
     rig = make_rig(ros_context, executor)
     probe = Probe(ros_context, executor)
     res = rig.set_parameters([Parameter('physics_rate_hz', value=2000.0)])[0]
-    assert not res.successful and 'restart' in res.reason
+    assert not res.successful and 'read-only' in res.reason     # start-only: read-only
     res = rig.set_parameters([Parameter('fault_left.mode', value='melted')])[0]
     assert not res.successful and 'one of' in res.reason
     res = rig.set_parameters([Parameter('actuator.max_speed_rad_s', value=-3.0)])[0]
