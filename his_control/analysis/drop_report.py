@@ -13,12 +13,18 @@ seconds of it):
   motor speed (rad/s), from ``actuator/state`` (or the truth);
 - the peak circuit pressure (largest of P1, P2, kPa) and the largest pressure difference.
 
-Writes one PNG per bag and ``drop_report.md`` (the table, also printed) into ``--out``. With
+The table's last column says whether a record is complete: one that ends before the peak, or
+less than :data:`CONFIRM_S` after the roll entered the band, has those figures "not measured";
+a damaged bag (lost chunks, gaps after the drop) is marked. Bags of the same folder name are
+told apart by their parent folders (``a/run``, ``b/run``).
+
+Writes one PNG per bag and ``drop_report.md`` (the table, also printed) into a new folder
+(``--out``; default ``./drop_report`` or the first free ``drop_report_N``). With
 ``--replay-chain`` it also replays each bag's LVDT voltages and actuator states through the
 nodes' chain offline (:func:`his_control.analysis.chain_replay.replay_chain`) and prints, per
 bag, how far the offline roll estimate (rad) and command (rad/s) are from the recorded ones. A
 damaged bag gives one line per damaged place on stderr and the report of what could be read;
-the exit code is non-zero only when a bag gave nothing to report.
+the exit code is 2 when a bag gave nothing to report (or on a bad argument), else 0.
 """
 from __future__ import annotations
 

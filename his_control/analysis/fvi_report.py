@@ -6,6 +6,13 @@ the time series, and ``params.yaml``, the configuration that ran)::
 
     his_fvi_analyze bags/fvi/20250101_120000 --units paper --reference models/paper_t0.yaml
 
+The tool writes into a new folder (default ``<run>/analysis``, or the first free
+``analysis_N``; ``--out`` onto a folder that holds anything, the run's own included, is
+refused): a sweep's results are never overwritten. A model is refused (exit 2, one line,
+nothing written) when a point is below ``fit.min_coherence`` / ``fit.min_snr_db``, the orders
+are over-parameterised or the fit is unstable, unless asked for (``--allow-unstable``,
+``--allow-overparameterised``, ``--min-coherence``, ``--min-snr-db``).
+
 Files of a run folder:
 
 ``points.csv``  one row per line: ``segment, f_hz, re, im, magnitude, phase_deg, std,
