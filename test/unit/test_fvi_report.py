@@ -136,12 +136,12 @@ def test_analysis_never_overwrites_the_sweeps_results(run: Path,
     assert snapshot(run / 'analysis') == first
 
 
-@pytest.mark.parametrize('orders,flags,words', [
-    (('15', '16'), [], ('over-parameterised', '32 coefficients', '20 point(s)')),
-    (('8', '9'), [], ('unstable', 'pole(s) with Re >= 0')),
+@pytest.mark.parametrize('orders,words', [
+    (('15', '16'), ('over-parameterised', '32 coefficients', '20 point(s)')),
+    (('8', '9'), ('unstable', 'pole(s) with Re >= 0')),
 ])
 def test_unstable_and_overparameterised_fits_are_refused_unless_asked(
-        run: Path, orders: tuple[str, str], flags: list[str], words: tuple[str, ...],
+        run: Path, orders: tuple[str, str], words: tuple[str, ...],
         capsys: pytest.CaptureFixture[str]) -> None:
     argv = [str(run), '--num-order', orders[0], '--den-order', orders[1]]
     before = snapshot(run)
