@@ -316,7 +316,12 @@ class FviSweepNode(ManagedNode):
             self.get_logger().error(f'results not written: {exc}')
             return
         fit = self.results.fit
-        if self.results.model is not None and fit is not None:
+        if self.results.refused:
+            # Nothing identified is claimed: the sweep's points are kept, its model is not.
+            self._last_event = f'model refused, no model.yaml: {self.results.refused}'
+            self._level = DiagnosticStatus.ERROR
+            self.get_logger().error(f'{self._last_event} (see {folder}/report.md)')
+        elif self.results.model is not None and fit is not None:
             m = self.results.model
             self.get_logger().info(
                 f'identified num {[float(f"{c:.6g}") for c in m.tf.num]} den '
@@ -337,6 +342,7 @@ class FviSweepNode(ManagedNode):
             'amplitude_nm': f'{pr.amplitude_nm:.6g}', 'time_left_s': f'{pr.time_left_s:.1f}',
             'points': pr.points, 'peak_roll_deg': f'{pr.peak_roll_deg:.4f}',
             'reason': pr.reason, 'malformed_messages': self._refusals.malformed,
+            'model_refused': self.results.refused if self.results is not None else '',
             'output': str(self.results.folder) if self.results is not None else ''}
         status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)
         self.pub_progress.publish(status)

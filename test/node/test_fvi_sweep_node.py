@@ -63,11 +63,16 @@ class Probe:
         return {kv.key: kv.value for kv in status.values}
 
 
-def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 5.0,
+def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 2.0,
           **overrides: Any) -> tuple[SimRigNode, FviSweepNode, Probe]:
     model = tmp_path / 'plant.yaml'
     model.write_text(f'num: {list(PLANT.num)}\nden: {list(PLANT.den)}\n'
                      'input_unit: N*m\noutput_unit: rad\n')
+    # The rig's physics runs on its own thread, at its own pace, while the sweep and the
+    # probe share the test's one executor: at x2 (not x5) that executor mostly keeps up with
+    # the rig's 400 samples/s of sim/truth on a loaded machine (falling behind, it sees the
+    # roll late on the rig's clock; roll_timeout_s of 5 s of rig time lets it catch up: a
+    # lost measurement is the unit tests' and the fault suite's case, not these).
     rig = SimRigNode(context=ctx, parameter_overrides=[
         Parameter('model_file', value=str(model)), Parameter('publish_clock', value=True),
         Parameter('real_time_factor', value=rtf)])
@@ -75,7 +80,8 @@ def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 5.0,
     # the rig and the probe both listen: the probe hears every moment it sends.
     params = dict(roll_topic='sim/truth', roll_type='joint_state', count=3, f_min_hz=0.7,
                   f_max_hz=2.5, settle_min_s=2.0, measure_periods=3, measure_min_s=1.0,
-                  ramp_max_s=0.5, output_dir=str(tmp_path / 'fvi'), min_subscribers=2)
+                  ramp_max_s=0.5, output_dir=str(tmp_path / 'fvi'), min_subscribers=2,
+                  roll_timeout_s=5.0)
     params.update(overrides)
     fvi = FviSweepNode(context=ctx, parameter_overrides=[
         Parameter('use_sim_time', value=True)] + [
@@ -156,7 +162,10 @@ def test_roll_limit_aborts_and_the_moment_ramps_to_zero(ros_context: Any, execut
     # From the abort on, |u| falls linearly to zero over 0.3 s without a step, stays there.
     assert np.all(np.diff(np.abs(tail)) <= 1e-9)
     assert tail[-1] == 0.0
-    assert np.max(np.abs(np.diff(tail))) < 30.0 * 0.02 / 0.3
+    # A linear ramp from at most 30 N*m over 0.3 s: each step at most 100 N*m/s times the
+    # time since the one before (a late tick on a loaded machine makes a longer one).
+    t_tail = t[t >= abort_ns] / 1e9
+    assert np.all(np.abs(np.diff(tail)) <= 30.0 / 0.3 * np.diff(t_tail) * (1 + 1e-9) + 1e-9)
     first_zero = t[t >= abort_ns][int(np.argmax(tail == 0.0))]
     assert (first_zero - abort_ns) / 1e9 == pytest.approx(0.3, abs=0.03)
     assert (fvi.results is not None and 'report' in fvi.results.files
@@ -207,11 +216,11 @@ def test_no_listener_never_excites_and_gives_up(ros_context: Any, executor: Any,
     # Three subscribers wanted, two listen (the rig and the probe): the roll comes, the sweep
     # never excites and gives up after start_timeout_s (sim time), saying why.
     _, fvi, probe = start(ros_context, executor, tmp_path, min_subscribers=3,
-                          start_timeout_s=1.0)
+                          start_timeout_s=5.0)
     assert fvi.trigger_configure() == fvi.trigger_activate()
     assert spin_until(executor, lambda: fvi.session.state == 'aborted', 30.0)
     assert fvi.session.reason == \
-        '2 of min_subscribers=3 subscriber(s) of the moment within 1 s'
+        '2 of min_subscribers=3 subscriber(s) of the moment within 5 s'
     assert fvi.session.plan_start_ns is None
     spin_until(executor, lambda: False, 0.3)
     assert probe.moment and all(u == 0.0 for _, u in probe.moment)
@@ -255,3 +264,39 @@ def test_unwritable_output_dir_is_refused_before_the_sweep(
     res = fvi.set_parameters([Parameter('output_dir', value=bad)])[0]
     assert not res.successful and 'cannot be written' in res.reason
     assert fvi.binding.value.output_dir == str(tmp_path / 'fvi')
+
+
+def test_noise_alone_identifies_nothing(ros_context: Any, executor: Any,
+                                        tmp_path: Path) -> None:
+    # No rig: a listener takes the moment and a roll that is noise alone comes back (what a
+    # sweep sees with the rig switched off). The sweep runs, keeps its points and raw data,
+    # writes no model and says so as an ERROR.
+    from geometry_msgs.msg import Vector3Stamped
+    fvi = FviSweepNode(context=ros_context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in dict(
+            count=3, f_min_hz=1.0, f_max_hz=3.0, settle_min_s=0.5, settle_periods=0.0,
+            measure_periods=2, measure_min_s=0.0, ramp_max_s=0.2,
+            output_dir=str(tmp_path / 'fvi')).items()])
+    executor.add_node(fvi)
+    probe = Probe(ros_context, executor)
+    rng = np.random.default_rng(7)
+    roll = probe.node.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
+
+    def noise() -> None:
+        msg = Vector3Stamped()
+        msg.header.stamp = probe.node.get_clock().now().to_msg()
+        msg.vector.x = float(rng.normal(0.0, 1e-3))
+        roll.publish(msg)
+    probe.node.create_timer(0.005, noise)
+    assert fvi.trigger_configure() == fvi.trigger_activate()
+    assert spin_until(executor, lambda: fvi.results is not None, 60.0), fvi.session.state
+    res = fvi.results
+    assert fvi.session.state == 'done' and len(fvi.session.points) == 3
+    assert 'below the quality thresholds' in res.refused
+    assert res.model is None and 'model' not in res.files
+    assert not (res.folder / 'model.yaml').exists()
+    assert (res.folder / 'points.csv').is_file() and (res.folder / 'raw.npz').is_file()
+    assert 'refused' in (res.folder / 'report.md').read_text()
+    assert spin_until(executor, lambda: any(
+        s.level == DiagnosticStatus.ERROR and probe.values(s)['model_refused']
+        for s in probe.progress), 5.0)
