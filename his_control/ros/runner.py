@@ -1,9 +1,18 @@
 """The one ``main()`` every node uses (the Jazzy idiom, with the project's error handling).
 
 ``rclpy.init()``, build the node, spin it on the executor its ``executor`` parameter names;
-Ctrl-C and external shutdown end quietly; a bad configuration (a project error, or rclpy's own
-parameter type/range refusal) prints one line and exits 2; the node is destroyed and the
-context shut down in every case.
+Ctrl-C, SIGTERM and external shutdown end quietly; a bad configuration (a project error, or
+rclpy's own parameter type/range refusal) prints one line and exits 2; the node is destroyed and
+the context shut down in every case.
+
+Shutdown order: rclpy's own signal handlers shut the context down from the signal, while a
+callback may be running (the events executor then logs ``[FATAL] Exception in 'timers'
+callback: Failed to publish: publisher's context is invalid``), and a KeyboardInterrupt raised
+inside a callback can leave a process that never exits. So rclpy installs none here: SIGINT and
+SIGTERM only note the request (:class:`StopRequest`), the spin loop ends at its next slice
+(0.1 s), the executor is shut down (no callback runs any more), the nodes are destroyed (their
+timers with them) and only then the context. A second signal while stopping raises
+KeyboardInterrupt (the ordinary escape if something hangs).
 
 Executors (``bench/bench_loop.py`` measures them): ``events`` is rclpy's C++ events executor
 (``rclpy.experimental``), the default of the loop's nodes: it dispatches each message as it
@@ -15,7 +24,9 @@ serialized subscriptions with ``SystemError: null argument to internal routine``
 """
 from __future__ import annotations
 
-from typing import Callable, Sequence
+import signal
+from types import FrameType
+from typing import Any, Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -24,11 +35,52 @@ from rclpy.executors import (Executor, ExternalShutdownException, MultiThreadedE
                              SingleThreadedExecutor)
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from his_control.core.errors import ConfigError, HisControlError
 
 EXECUTORS = ('events', 'single', 'multi')
 DEFAULT_EXECUTOR = 'events'
+#: Longest wait inside one executor slice: how long a stop request waits at most.
+SPIN_SLICE_S = 0.1
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopRequest:
+    """SIGINT / SIGTERM handler that asks the spin loop to end (nothing else).
+
+    Before the spin starts (the nodes are still being built) a signal raises
+    KeyboardInterrupt, as Python's default SIGINT handler would. While spinning it only sets
+    :attr:`requested`: Python runs a handler between any two bytecodes, i.e. possibly inside a
+    callback, which must neither be interrupted nor find the context gone. A second signal
+    after the request raises KeyboardInterrupt.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.spinning = False
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        """Handle SIGINT and SIGTERM (main thread only; elsewhere a no-op)."""
+        for sig in _STOP_SIGNALS:
+            try:
+                previous = signal.signal(sig, self)
+            except ValueError:     # not the main thread: the caller handles signals
+                return
+            self._previous.setdefault(sig, previous)
+
+    def restore(self) -> None:
+        """Put the handlers back that were there before :meth:`install`."""
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        if not self.spinning or self.requested:
+            self.requested = True
+            raise KeyboardInterrupt
+        self.requested = True
 
 
 def make_executor(kind: str, context: object | None = None) -> Executor:
@@ -56,20 +108,24 @@ def declare_executor(node: Node, default: str = DEFAULT_EXECUTOR) -> str:
     return str(kind)
 
 
-def spin_nodes(nodes: Sequence[Node], kind: str) -> None:
-    """Spin ``nodes`` together on one executor of ``kind`` until shutdown."""
+def spin_nodes(nodes: Sequence[Node], kind: str, stop: StopRequest | None = None) -> None:
+    """Spin ``nodes`` together on one executor of ``kind`` until shutdown or ``stop``.
+
+    In slices of :data:`SPIN_SLICE_S` on every executor (the events executor's spin() runs in
+    C++ and never returns to Python), so a stop request ends it within one slice; the
+    executor is shut down before this returns (no callback runs after it).
+    """
     context = nodes[0].context
     executor = make_executor(kind, context)
+    if stop is None:
+        stop = StopRequest()
+        stop.install()
     try:
         for node in nodes:
             executor.add_node(node)
-        if kind == 'events':
-            # Its spin() runs in C++ and never lets Python's SIGINT handler run: spin in
-            # slices, so Ctrl-C (KeyboardInterrupt) and shutdown end it.
-            while context.ok():
-                executor.spin_once(timeout_sec=0.1)
-        else:
-            executor.spin()
+        stop.spinning = True
+        while context.ok() and not stop.requested:
+            executor.spin_once(timeout_sec=SPIN_SLICE_S)
     finally:
         executor.shutdown()
 
@@ -92,12 +148,15 @@ def run_nodes(name: str, factories: Sequence[Callable[[], Node]],
     """Build every node, then spin them on one executor (the nodes' ``executor`` parameter,
     which must agree, unless ``executor`` is given) until Ctrl-C or shutdown."""
     try:
-        rclpy.init(args=args)
+        # No rclpy signal handlers: they shut the context down under a running callback.
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:    # an unreadable --params-file or -p value
         print(f'{name}: cannot parse the ROS arguments: {_rcl_reason(exc)}', flush=True)
         raise SystemExit(2) from None
+    stop = StopRequest()
     nodes: list[Node] = []
     try:
+        stop.install()
         for factory in factories:
             nodes.append(factory())
         kinds = {declare_executor(node, default_executor) for node in nodes}
@@ -105,7 +164,8 @@ def run_nodes(name: str, factories: Sequence[Callable[[], Node]],
             raise ConfigError(f'executor: the nodes ask for {", ".join(sorted(kinds))}; '
                               'one process spins one executor')
         kind = kinds.pop() if executor is None else executor
-        spin_nodes(nodes, kind)
+        stop.install()   # again: a node may have put its own handler in (the recorder)
+        spin_nodes(nodes, kind, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (HisControlError, InvalidParameterTypeException,
@@ -118,6 +178,14 @@ def run_nodes(name: str, factories: Sequence[Callable[[], Node]],
         if rclpy.ok():
             raise
     finally:
+        # Nothing spins any more: stop the nodes' own threads (a node with one has
+        # ``stop()``: the player's replay), destroy the nodes (timers, publishers) while the
+        # context is still valid, then shut it down.
+        for node in nodes:
+            stop_work = getattr(node, 'stop', None)
+            if callable(stop_work):
+                stop_work()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
