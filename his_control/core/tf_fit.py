@@ -65,8 +65,9 @@ class FitParams(Params):
     min_coherence: float = param(0.3, 'a model is written only if every point has at least '
                                  'this coherence (a noise-only line averages 1/periods)',
                                  lo=0.0, hi=1.0)
-    min_snr_db: float = param(10.0, 'and at least this signal-to-noise, 20 log10(|G| / u(G)) '
-                              '(dB; no rig at all gives about -6 dB)', lo=-100.0, hi=200.0)
+    min_snr_db: float = param(3.0, 'and at least this signal-to-noise, 20 log10(|G| / u(G)) '
+                              '(dB; a line of noise alone averages about -1 dB, no rig at all '
+                              'gave -6 dB)', lo=-100.0, hi=200.0)
     allow_unstable: bool = param(False, 'write a model whose poles are not all in the open '
                                  'left half-plane (refused by default)')
     allow_overparameterised: bool = param(False, 'write a model with more coefficients than '

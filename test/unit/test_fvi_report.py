@@ -185,12 +185,12 @@ def test_points_below_the_quality_thresholds_withhold_the_model(session: FviSess
     res = write_results(tmp_path / 'poor', points, params, None, session)
     assert res.model is None and 'model' not in res.files
     assert res.refused.startswith('2 of 20 point(s) below the quality thresholds')
-    assert f'{points[3].f_hz:.4g} Hz (SNR -6.0 dB < 10 dB)' in res.refused
+    assert f'{points[3].f_hz:.4g} Hz (SNR -6.0 dB < 3 dB)' in res.refused
     assert f'{points[7].f_hz:.4g} Hz (coherence 0.140 < 0.3)' in res.refused
     assert [p.f_hz for p, _ in res.failed] == [points[3].f_hz, points[7].f_hz]
     report = res.files['report'].read_text()
     assert 'Model refused, no model.yaml written' in report
-    assert report.count('| SNR -6.0 dB < 10 dB |') == 1
+    assert report.count('| SNR -6.0 dB < 3 dB |') == 1
     # Nothing measured is lost: points, raw series, parameters, plot, report.
     assert {'points', 'params', 'raw', 'bode', 'report'} <= set(res.files)
     assert read_points_csv(res.files['points']) == points
