@@ -233,3 +233,20 @@ def test_controller_never_works_through_a_backlog(ros_context: Any, executor: An
     assert spin_until(executor, lambda: stamps[-1] in c.commanded(), 5.0)
     spin_until(executor, lambda: False, 0.2)        # anything else in flight arrives
     assert c.commanded()[n:] == [stamps[-1]]
+
+
+def test_estimate_age_bound_follows_a_run_time_change(ros_context: Any,
+                                                      executor: Any) -> None:
+    """estimate_max_age_s changed at run time applies to the next estimate."""
+    c = Controller(ros_context, executor)
+    c.piston()
+    spin_until(executor, lambda: False, 0.05)
+    old = c.probe.now() - NS // 5                   # 0.2 s old: dropped at 0.05 s
+    c.estimate(old)
+    assert c.probe.counter('lqr_controller', 'estimates_dropped_stale', 1) == 1
+    assert c.ctrl.set_parameters([Parameter('estimate_max_age_s', value=1.0)])[0].successful
+    c.piston()
+    older = c.probe.now() - NS // 5
+    c.estimate(older)
+    assert spin_until(executor, lambda: older in c.commanded(), 5.0)
+    assert old not in c.commanded()
