@@ -34,6 +34,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import FluidPressure, JointState
 
 from his_control.analysis.experiment_report import DropRun, Identification, write_report
+from his_control.analysis.output_dir import OutputDirError, make_output_dir, plan_output_dir
 from his_control.core.model_io import load_model
 from his_control.core.closed_loop import DropTrace
 from his_control.resources import config_path
@@ -43,6 +44,8 @@ from his_control.ros.operator import GraphOperator, StageError
 from his_control.ros.msgs import stamp_to_ns
 
 NS = 1_000_000_000
+#: The report folder when --out is not given (taken: the first free report_N beside it).
+DEFAULT_OUT = Path('report')
 #: (label, controller mode, preset) of the drop runs, in order
 RUNS = (('passive', 'passive', 'moderate'), ('moderate', 'active', 'moderate'),
         ('aggressive', 'active', 'aggressive'))
@@ -250,8 +253,9 @@ def main(argv: list[str] | None = None) -> int:
                         help='rig seconds the sweep waits before measuring (default 6)')
     parser.add_argument('--no-fvi', action='store_true',
                         help='skip the identification stages (design from the paper\'s T0)')
-    parser.add_argument('--out', type=Path, default=Path('report'),
-                        help='report folder (default ./report)')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='report folder, new or empty (default ./report, or the first '
+                        'free ./report_N: a report is never overwritten)')
     parser.add_argument('--domain', type=int, default=None,
                         help='ROS_DOMAIN_ID for the graph (default: derived from the pid)')
     args = parser.parse_args(argv)
@@ -266,6 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     modes = [m.strip() for m in args.modes.split(',') if m.strip()]
     if not modes or any(m not in ('step', 'release') for m in modes):
         parser.error('--modes takes step and/or release')
+    # Checked last: a refused command line creates no folder.
+    try:
+        args.out = make_output_dir(plan_output_dir(args.out or DEFAULT_OUT,
+                                                   default=args.out is None))
+    except OutputDirError as exc:
+        parser.error(str(exc))
     rtf = 1.0 if args.real_time else args.speed
     claim = claim_domain(preferred=args.domain)
     domain = claim.domain_id

@@ -61,3 +61,19 @@ def test_main_job_refuses_bad_arguments(tmp_path: Path) -> None:
         result = subprocess.run([str(exe), *args, '--out', str(tmp_path)],
                                 capture_output=True, text=True, timeout=60)
         assert result.returncode == 2 and message in result.stderr
+    assert list(tmp_path.iterdir()) == []          # a refused command line writes nothing
+
+
+def test_main_job_never_overwrites_a_report(tmp_path: Path) -> None:
+    exe = Path(sys.executable).parent / 'his_experiment'
+    (tmp_path / 'report').mkdir()
+    (tmp_path / 'report' / 'README.md').write_text('an earlier run\n')
+    (tmp_path / 'file').write_text('not a folder\n')
+    for out, message in ((tmp_path / 'report', 'already holds results'),
+                         (tmp_path / 'file' / 'sub', 'is a file, not a folder')):
+        result = subprocess.run([str(exe), '--out', str(out)], capture_output=True,
+                                text=True, timeout=60)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+        assert 'Traceback' not in result.stderr
+    assert (tmp_path / 'report' / 'README.md').read_text() == 'an earlier run\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['file', 'report']
