@@ -41,7 +41,8 @@ from his_control.resources import config_path
 from his_control.domains import claim_domain
 from his_control.ros.graph import Graph
 from his_control.ros.operator import GraphOperator, StageError
-from his_control.ros.msgs import stamp_to_ns
+from his_control.core.errors import MessageError
+from his_control.ros.msgs import RefusalLog, joint_value, joint_values, stamp_to_ns
 
 NS = 1_000_000_000
 #: The report folder when --out is not given (taken: the first free report_N beside it).
@@ -75,6 +76,7 @@ class Operator(GraphOperator):
     def __init__(self, ctx: Context, graph: Graph) -> None:
         super().__init__(ctx, graph, 'his_experiment')
         self.rec = Recording()
+        self.refusals = RefusalLog(self.node.get_logger())   # malformed messages, counted
         sub = self.node.create_subscription
         # A deep queue: the job records every sample even when it is busy for a moment.
         qos = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
@@ -87,20 +89,34 @@ class Operator(GraphOperator):
         sub(DiagnosticStatus, 'fvi/progress', self._on_fvi, qos)
 
     def _on_truth(self, msg: JointState) -> None:
-        p, v = msg.position, msg.velocity
+        try:
+            roll, piston, drop = joint_values(msg, ('roll', 'his_piston', 'drop'), 'position')
+            speed = joint_value(msg, 'his_motor', 'velocity')
+        except MessageError as exc:
+            self.refusals.note('sim/truth', exc)
+            return
         # roll, piston, motor speed, drop flag
-        self.rec.truth.append((stamp_to_ns(msg.header.stamp), p[0], p[1], v[2], p[6]))
+        self.rec.truth.append((stamp_to_ns(msg.header.stamp), roll, piston, speed, drop))
 
     def _on_fvi(self, msg: DiagnosticStatus) -> None:
         self.fvi = {kv.key: kv.value for kv in msg.values}
         self.fvi['message'] = msg.message
 
     def _on_estimate(self, msg: JointState) -> None:
-        self.rec.estimate.append((stamp_to_ns(msg.header.stamp), msg.position[0],
-                                  msg.position[1]))
+        try:
+            roll, valid = joint_values(msg, ('roll', 'estimate_valid'), 'position')
+        except MessageError as exc:
+            self.refusals.note('roll/estimate', exc)
+            return
+        self.rec.estimate.append((stamp_to_ns(msg.header.stamp), roll, valid))
 
     def _on_command(self, msg: JointState) -> None:
-        self.rec.command.append((stamp_to_ns(msg.header.stamp), msg.velocity[0]))
+        try:
+            speed = joint_value(msg, 'his_motor', 'velocity')
+        except MessageError as exc:
+            self.refusals.note('actuator/speed_cmd', exc)
+            return
+        self.rec.command.append((stamp_to_ns(msg.header.stamp), speed))
 
     def _pressure(self, name: str) -> Callable[[FluidPressure], None]:
         def callback(msg: FluidPressure) -> None:
