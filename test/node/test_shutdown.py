@@ -28,14 +28,17 @@ rclpy = pytest.importorskip('rclpy')
 
 from rcl_interfaces.srv import ListParameters  # noqa: E402
 
+from his_control.ros.runner import StopRequest  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 BAG = ROOT / 'bags' / 'reference' / 'passive_step'
 RUNS = int(os.environ.get('HIS_SHUTDOWN_RUNS', '10'))
 PARALLEL = 3
-#: From SIGINT to exit. Generous: the interpreter's and Fast DDS's teardown alone take up to
-#: ~2 s on a loaded 2-core machine; a hang is what this catches.
-EXIT_S = 20.0
+#: From SIGINT to exit: the bound the issue saw broken (an lvdt_driver still running 10 s
+#: after SIGINT). The interpreter's and Fast DDS's teardown take up to ~2 s of it on a
+#: loaded 2-core machine; the spin loop itself ends within 0.1 s.
+EXIT_S = 10.0
 #: From start to the first answer (imports, model files, discovery) on a loaded machine.
 READY_S = 90.0
 BAD_WORDS = ('FATAL', 'Traceback', 'Exception')
@@ -145,3 +148,31 @@ def test_sigint_exits_0_silently_every_time(exe: str, ros_context: Any,
         failures = [f.result() for f in futures]
     failures = [f for f in failures if f]
     assert failures == [], '\n\n'.join(failures)
+
+
+def test_stop_request_only_notes_a_signal_while_spinning() -> None:
+    """Python runs a signal handler inside whatever callback is running: while spinning the
+    handler must not raise there; before the spin (building the nodes) and on a second
+    signal it raises KeyboardInterrupt, the ordinary way out."""
+    stop = StopRequest()
+    with pytest.raises(KeyboardInterrupt):
+        stop(signal.SIGINT, None)                # still building the nodes
+    stop = StopRequest()
+    stop.spinning = True
+    stop(signal.SIGTERM, None)                   # noted, nothing raised
+    assert stop.requested
+    with pytest.raises(KeyboardInterrupt):
+        stop(signal.SIGINT, None)                # a second one while stopping
+
+
+def test_stop_request_installs_and_restores_the_handlers() -> None:
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopRequest()
+    stop.install()
+    stop.install()                               # again (after a node put its own in)
+    try:
+        assert signal.getsignal(signal.SIGINT) is stop
+        assert signal.getsignal(signal.SIGTERM) is stop
+    finally:
+        stop.restore()
+    assert {sig: signal.getsignal(sig) for sig in before} == before
