@@ -4,8 +4,9 @@ rclpy's own signal handlers shut the context down from the signal while a callba
 running: about 1 shutdown in 6 logged ``[FATAL] ... Exception in 'timers' callback: Failed to
 publish: publisher's context is invalid`` with a traceback, and once in about 35 an
 ``lvdt_driver`` had not exited 10 s after SIGINT. Here each executable runs ``RUNS`` times
-(``HIS_SHUTDOWN_RUNS``, default 10), a few at a time, each in its own namespace: once it
-answers a parameter service call (it spins), and after a short random wait so the signal
+(``HIS_SHUTDOWN_RUNS``, default 4: 32 shutdowns, which the old 1-in-6 race fails with
+99.7 % probability; 10 for a longer check), a few at a time, each in its own namespace: once
+it answers a parameter service call (it spins), and after a short random wait so the signal
 lands anywhere in its work, it gets SIGINT and must exit 0 within ``EXIT_S`` with no
 'FATAL', 'Traceback' or 'Exception' in its output. SIGTERM is checked once per executable.
 """
@@ -33,7 +34,7 @@ from his_control.ros.runner import StopRequest  # noqa: E402
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 BAG = ROOT / 'bags' / 'reference' / 'passive_step'
-RUNS = int(os.environ.get('HIS_SHUTDOWN_RUNS', '10'))
+RUNS = int(os.environ.get('HIS_SHUTDOWN_RUNS', '4'))
 PARALLEL = 3
 #: From SIGINT to exit: the bound the issue saw broken (an lvdt_driver still running 10 s
 #: after SIGINT). The interpreter's and Fast DDS's teardown take up to ~2 s of it on a
