@@ -33,6 +33,7 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -107,6 +108,10 @@ class FviSweepNode(ManagedNode):
         self.pub_progress = self.create_publisher(DiagnosticStatus, 'fvi/progress', STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.create_service(Trigger, '~/abort', self._on_abort)
+        # Unconfigured or inactive (no tick timer) the node still says where it is, once a
+        # second, on the steady clock: /diagnostics never goes silent, in sim time too.
+        self.create_timer(1.0, self._on_idle_status,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.binding.value.autostart:
             if self.trigger_configure() == TransitionCallbackReturn.SUCCESS:
                 self.trigger_activate()
@@ -330,6 +335,25 @@ class FviSweepNode(ManagedNode):
         self.get_logger().info(f'results in {folder}')
         self._publish_progress()
 
+    def _on_idle_status(self) -> None:
+        if self._timer is not None:
+            return              # active: the tick publishes the progress once a second
+        if self.session is not None:
+            self._publish_progress()
+            return
+        state = self.lifecycle_state
+        status = diag_status('fvi_sweep', 'fvi_sweep', DiagnosticStatus.OK,
+                             f'idle ({state}): the rig is not excited',
+                             {'state': state, 'malformed_messages': self._refusals.malformed})
+        self._publish_status(status)
+
+    def _publish_status(self, status: DiagnosticStatus) -> None:
+        self.pub_progress.publish(status)
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(status)
+        self.pub_diag.publish(arr)
+
     def _publish_progress(self) -> None:
         s = self.session
         if s is None:
@@ -345,11 +369,7 @@ class FviSweepNode(ManagedNode):
             'model_refused': self.results.refused if self.results is not None else '',
             'output': str(self.results.folder) if self.results is not None else ''}
         status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)
-        self.pub_progress.publish(status)
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.append(status)
-        self.pub_diag.publish(arr)
+        self._publish_status(status)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -300,3 +300,21 @@ def test_noise_alone_identifies_nothing(ros_context: Any, executor: Any,
     assert spin_until(executor, lambda: any(
         s.level == DiagnosticStatus.ERROR and probe.values(s)['model_refused']
         for s in probe.progress), 5.0)
+
+
+def test_diagnostics_while_idle_even_without_a_clock(ros_context: Any, executor: Any,
+                                                     tmp_path: Path) -> None:
+    # Sim time and no /clock: the node still says, once a second, that it is idle.
+    fvi = FviSweepNode(context=ros_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True),
+        Parameter('output_dir', value=str(tmp_path / 'fvi'))])
+    executor.add_node(fvi)
+    probe = Probe(ros_context, executor)
+
+    def said(state: str) -> bool:
+        return any(probe.values(s).get('state') == state and s.level == DiagnosticStatus.OK
+                   for s in probe.diagnostics)
+    assert spin_until(executor, lambda: said('unconfigured'), 10.0)
+    assert fvi.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    assert spin_until(executor, lambda: said('inactive'), 10.0)
+    assert probe.moment == []
