@@ -147,7 +147,7 @@ REFUSED_KEYS = ('commands_rejected', 'disturbances_rejected', 'malformed_message
 
 
 def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
-            executor_kind: str | None) -> dict[str, float]:
+            executor_kind: str | None, nice: int) -> dict[str, float]:
     """One graph, one flood of ``kind``; its figures."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -199,7 +199,8 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
                 spin_for(0.1)
             if kind != 'none':
                 flooder = subprocess.Popen(
-                    [sys.executable, __file__, '--flood', kind, '--rate', str(rate),
+                    ['nice', '-n', str(nice), sys.executable, __file__, '--flood', kind,
+                     '--rate', str(rate),
                      '--seconds', str(seconds)], stdin=subprocess.PIPE,
                     stdout=subprocess.PIPE, text=True, env=env, start_new_session=True)
                 assert flooder.stdout is not None and flooder.stdin is not None
@@ -259,6 +260,9 @@ def main() -> None:
                         'the graph)')
     parser.add_argument('--executor', default=None, help='the nodes\' executor (default: '
                         'their own default)')
+    parser.add_argument('--nice', type=int, default=0, help='niceness of the flooder: with '
+                        'the graph on the same cores its own CPU is taken from the nodes; on '
+                        'a rig the flood comes from elsewhere (default %(default)s)')
     parser.add_argument('--flood', default=None, help=argparse.SUPPRESS)
     opts = parser.parse_args()
     if opts.flood:
@@ -276,13 +280,14 @@ def main() -> None:
     print(f'# {opts.graph} under an input flood: {os.cpu_count()} cores (load average '
           f'{load:.1f} at start), {opts.seconds:g} s floods of up to {opts.rate:g} msg/s, '
           f'nominal {NOMINAL_HZ:g} samples/s, goal 95 %; executor '
-          f'{opts.executor or "default"}\n')
+          f'{opts.executor or "default"}; flooder nice {opts.nice}\n')
     print('| flood | sent msg/s | refused | rig samples/s | % of nominal | commanded/s | '
           'longest gap ms | overruns | CPU % graph | CPU % flooder |')
     print('|---|---|---|---|---|---|---|---|---|---|')
     with tempfile.TemporaryDirectory(prefix='bench_flood_') as tmp:
         for kind in kinds:
-            f = measure(kind, opts.rate, opts.seconds, Path(tmp), opts.graph, opts.executor)
+            f = measure(kind, opts.rate, opts.seconds, Path(tmp), opts.graph, opts.executor,
+                        opts.nice)
             cmd = 'n/a' if math.isnan(f['commanded_per_s']) else f'{f["commanded_per_s"]:.1f}'
             print(f'| {kind} | {f["sent_per_s"]:.0f} | {f["refused"]} | '
                   f'{f["samples_per_s"]:.1f} | {f["percent"]:.1f} | {cmd} | '

@@ -130,11 +130,15 @@ class SimRigNode(Node):
                 next_s = time.monotonic()     # far behind (a stopped process): start afresh
             self._stop.wait(max(0.0, delay))
 
-    def destroy_node(self) -> None:
-        """Stop the physics thread, then the node."""
+    def stop(self) -> None:
+        """Stop the physics thread (the runner calls this before destroying the node)."""
         self._stop.set()
         if self._physics.is_alive() and threading.current_thread() is not self._physics:
             self._physics.join(timeout=2.0)
+
+    def destroy_node(self) -> None:
+        """Stop the physics thread, then the node."""
+        self.stop()
         super().destroy_node()
 
     # --- parameters -----------------------------------------------------------------------

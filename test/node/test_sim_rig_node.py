@@ -12,12 +12,15 @@ rclpy = pytest.importorskip('rclpy')
 
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, joint_state, stamp_to_ns  # noqa: E402
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
+
+DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class Probe:
@@ -33,7 +36,9 @@ class Probe:
         sub(Vector3Stamped, 'lvdt/right/raw', self.msgs['right'].append, SENSOR_QOS)
         sub(JointState, 'actuator/state', self.msgs['actuator'].append, STATE_QOS)
         sub(FluidPressure, 'his/pressure/p1', self.msgs['p1'].append, STATE_QOS)
-        sub(JointState, 'sim/truth', self.msgs['truth'].append, STATE_QOS)
+        # Deep: the rig steps on its own thread, at 4-10x real time in sim-time tests, and
+        # does not wait for this executor (a short queue would lose the drop's peak).
+        sub(JointState, 'sim/truth', self.msgs['truth'].append, DEEP)
         sub(Clock, '/clock', self.msgs['clock'].append, 10)
         self.cmd = self.node.create_publisher(JointState, 'actuator/speed_cmd', STATE_QOS)
         self.dist = self.node.create_publisher(WrenchStamped, 'disturbance/roll_moment',
