@@ -108,10 +108,24 @@ class SimRigNode(Node):
         self._stop = threading.Event()
         self._physics = threading.Thread(target=self._run_physics, args=(period,),
                                          name='sim_rig physics', daemon=True)
-        self._physics.start()
+        # It starts with the spinning (a one-shot timer), as a timer would: in a composed
+        # process the other nodes are still being built meanwhile and hear nothing.
+        self._starter = self.create_timer(0.0, self._start_physics, clock=self._wall)
         self.create_timer(1.0, self._on_diagnostics, clock=self._wall)
 
     # --- the physics thread ---------------------------------------------------------------
+    def _start_physics(self) -> None:
+        """The first spin: the time line starts now (real time), then the thread."""
+        self._starter.cancel()
+        if self._physics.is_alive() or self._stop.is_set():
+            return
+        with self._lock:
+            if self.pub_clock is None:
+                self.rig.t_ns = self.get_clock().now().nanoseconds
+            self._wall_start = self._wall.now().nanoseconds
+            self._sim_start = self.rig.t_ns
+        self._physics.start()
+
     def _run_physics(self, period_s: float) -> None:
         """Tick every ``period_s`` (steady clock) until the node is destroyed."""
         next_s = time.monotonic()

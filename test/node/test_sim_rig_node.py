@@ -122,9 +122,12 @@ def test_drop_test_and_reset_services(ros_context: Any, executor: Any) -> None:
     assert math.degrees(peak) == pytest.approx(4.56, abs=0.05)
     assert probe.msgs['clock'], '/clock is published in sim-time mode'
     assert call(executor, reset).success
-    n = len(probe.msgs['truth'])
-    assert spin_until(executor, lambda: len(probe.msgs['truth']) > n + 10, 5.0)
-    assert abs(probe.msgs['truth'][-1].position[0]) < 1e-9
+    t_reset = rig.rig.t_ns          # every sample stamped later comes after the reset
+
+    def after() -> list[Any]:
+        return [m for m in probe.msgs['truth'] if stamp_to_ns(m.header.stamp) > t_reset]
+    assert spin_until(executor, lambda: len(after()) > 10, 5.0)
+    assert all(abs(m.position[0]) < 1e-9 for m in after())      # at rest from the reset on
 
 
 def test_parameter_changes(ros_context: Any, executor: Any) -> None:
