@@ -21,6 +21,7 @@ fvi_sweep:
     roll_timeout_s: 0.5          # abort when no roll measurement for this long
     start_timeout_s: 10.0        # abort when no roll measurement arrives after activation
                                  # (or fewer than min_subscribers listen)
+    future_stamp_tolerance_s: 0.02  # refuse measurements stamped further ahead of the clock
     min_subscribers: 1           # excite only while the moment has this many matched
                                  # subscribers (the rig): fewer mid-sweep aborts with the ramp
     roll_topic: roll/measured    # the roll estimator's measurement

@@ -105,6 +105,10 @@ class FviParams(Params):
     start_timeout_s: float = param(10.0, 'abort when no roll measurement arrives, or fewer '
                                    'than min_subscribers listen, within this time of the '
                                    'start', lo=1e-3, hi=3600.0)
+    future_stamp_tolerance_s: float = param(0.02, 'a roll or moment measurement stamped more '
+                                            'than this ahead of the node clock is refused '
+                                            '(counted): it would pin the measurement-lost '
+                                            'check', lo=0.0, hi=10.0)
     min_subscribers: int = param(1, 'excite only while the moment has at least this many '
                                  'matched subscribers (the rig); fewer mid-sweep aborts with '
                                  'the ramp (0: do not wait)', lo=0, hi=1000)

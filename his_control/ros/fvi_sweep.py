@@ -9,7 +9,8 @@ The rig does not move until the node is activated (``configure`` then ``activate
   (JointState effort of ``input_joint``; with sim_rig: ``sim/truth`` ``roll_actuator``, the
   moment applied). Both reliable with a 1000-deep queue (RECORD_QOS): every sample counts;
 * activate: builds the excitation and starts it as soon as a fresh roll sample is there;
-  publishes ``disturbance/roll_moment`` (WrenchStamped, ``torque.x`` N·m, STATE_QOS) at
+  publishes ``disturbance/roll_moment`` (WrenchStamped, ``torque.x`` N·m, STREAM_QOS: half
+  a second of reliable history, so a recorder or rig that stalls misses nothing) at
   ``publish_rate_hz`` on the node clock (sim time with ``use_sim_time``);
 * each step: ramp in, settle, record whole periods of (moment, roll) by their stamps, estimate
   the point (:mod:`his_control.core.frf`); at the end: fit and files
@@ -40,13 +41,14 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from his_control.analysis.fvi_report import Results, write_results
-from his_control.core.errors import ConfigError, HisControlError, MessageError
+from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan, check_plan
 from his_control.core.model_io import PlantModel, load_model
+from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
 from his_control.ros.lifecycle import ManagedNode
-from his_control.ros.msgs import (STATE_QOS, RefusalLog, diag_status, joint_value, ns_to_stamp,
-                                  stamp_to_ns, vector_x)
+from his_control.ros.msgs import (STATE_QOS, STREAM_QOS, RefusalLog, diag_status, joint_value,
+                                  ns_to_stamp, stamp_to_ns, vector_x)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -104,6 +106,7 @@ class FviSweepNode(ManagedNode):
         self._last_event = 'idle'
         self._level = DiagnosticStatus.OK
         self._refusals = RefusalLog(self.get_logger())
+        self._gate = StampGate(self.binding.value.future_stamp_tolerance_s)
         self._ticks = 0
         self.pub_progress = self.create_publisher(DiagnosticStatus, 'fvi/progress', STATE_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
@@ -127,6 +130,7 @@ class FviSweepNode(ManagedNode):
         except HisControlError as exc:
             self.get_logger().error(f'configure refused: {exc}')
             return TransitionCallbackReturn.FAILURE
+        self._gate = StampGate(p.future_stamp_tolerance_s)
         both = p.roll_type == 'joint_state' and p.input_source == 'joint_state' and \
             p.roll_topic == p.input_topic
         if p.roll_type == 'vector3':
@@ -141,7 +145,7 @@ class FviSweepNode(ManagedNode):
             self._subs.append(self.create_subscription(
                 JointState, p.input_topic, self._on_input_joint, RECORD_QOS))
         self._pub_moment = self.create_lifecycle_publisher(
-            WrenchStamped, 'disturbance/roll_moment', STATE_QOS)
+            WrenchStamped, 'disturbance/roll_moment', STREAM_QOS)
         self.get_logger().info(
             f'configured: {p.excitation}, {len(plan.segments)} segment(s), '
             f'{plan.lines_hz.size} line(s) {p.f_min_hz:g}-{p.f_max_hz:g} Hz, '
@@ -227,8 +231,20 @@ class FviSweepNode(ManagedNode):
         self._on_input_joint(msg)  # the moment first: its window closes with this stamp too
         self._on_roll_joint(msg)
 
+    def _fresh(self, t_ns: int, what: str) -> bool:
+        """False (counted, logged) for a stamp too far ahead of the node clock: one such
+        sample would pin the newest-measurement time, and the lost-measurement abort with it."""
+        try:
+            self._gate.check(t_ns, self.get_clock().now().nanoseconds)
+        except SampleError as exc:
+            self._refusals.note(what, exc)
+            return False
+        return True
+
     def _roll(self, t_ns: int, roll: float) -> None:
         if self.session is None or self.session.state == 'idle':
+            return
+        if not self._fresh(t_ns, f'roll on {self.binding.value.roll_topic}'):
             return
         self.session.on_roll(t_ns, roll)
         self._handle(self.session.drain_events())
@@ -241,7 +257,10 @@ class FviSweepNode(ManagedNode):
         except MessageError as exc:
             self._refusals.note(f'moment on {self.binding.value.input_topic}', exc)
             return
-        self.session.on_input(stamp_to_ns(msg.header.stamp), value)
+        t_ns = stamp_to_ns(msg.header.stamp)
+        if not self._fresh(t_ns, f'moment on {self.binding.value.input_topic}'):
+            return
+        self.session.on_input(t_ns, value)
         self._handle(self.session.drain_events())
 
     def _on_abort(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
@@ -366,6 +385,7 @@ class FviSweepNode(ManagedNode):
             'amplitude_nm': f'{pr.amplitude_nm:.6g}', 'time_left_s': f'{pr.time_left_s:.1f}',
             'points': pr.points, 'peak_roll_deg': f'{pr.peak_roll_deg:.4f}',
             'reason': pr.reason, 'malformed_messages': self._refusals.malformed,
+            'stamps_refused_future': self._gate.counts['future'],
             'model_refused': self.results.refused if self.results is not None else '',
             'output': str(self.results.folder) if self.results is not None else ''}
         status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)

@@ -23,7 +23,7 @@ from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.core.lti import TransferFunction  # noqa: E402
 from his_control.core.model_io import load_model  # noqa: E402
 from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
-from his_control.ros.msgs import STATE_QOS, stamp_to_ns  # noqa: E402
+from his_control.ros.msgs import STATE_QOS, ns_to_stamp, stamp_to_ns  # noqa: E402
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
 
 # A well-damped plant (1.5 Hz, damping 0.25: the transient is gone in 2 s) keeps the sweep
@@ -318,3 +318,38 @@ def test_diagnostics_while_idle_even_without_a_clock(ros_context: Any, executor:
     assert fvi.trigger_configure() == TransitionCallbackReturn.SUCCESS
     assert spin_until(executor, lambda: said('inactive'), 10.0)
     assert probe.moment == []
+
+
+def test_a_future_stamped_roll_is_refused_and_a_lost_roll_still_aborts(
+        ros_context: Any, executor: Any, tmp_path: Path) -> None:
+    # A roll sample stamped an hour ahead, then silence: refused and counted, so the sweep
+    # still sees its roll measurement lost and aborts (taken, the hour-ahead stamp would
+    # have been "the newest measurement" for an hour, and the moment kept going).
+    from geometry_msgs.msg import Vector3Stamped
+    fvi = FviSweepNode(context=ros_context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in dict(
+            count=3, f_min_hz=1.0, f_max_hz=3.0, settle_min_s=5.0, roll_timeout_s=0.3,
+            output_dir=str(tmp_path / 'fvi')).items()])
+    executor.add_node(fvi)
+    probe = Probe(ros_context, executor)
+    roll = probe.node.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
+    ahead = [0]
+
+    def publish() -> None:
+        if ahead[0] < 0:
+            return                                   # the sensor went silent
+        msg = Vector3Stamped()
+        msg.header.stamp = ns_to_stamp(probe.node.get_clock().now().nanoseconds + ahead[0])
+        roll.publish(msg)
+        if ahead[0] > 0:
+            ahead[0] = -1
+    probe.node.create_timer(0.005, publish)
+    assert fvi.trigger_configure() == fvi.trigger_activate()
+    assert spin_until(executor, lambda: fvi.session.state == 'running' and
+                      len(probe.moment) > 50, 20.0)
+    ahead[0] = 3600 * 10**9
+    assert spin_until(executor, lambda: fvi.session.state == 'aborted', 10.0)
+    assert fvi.session.reason.startswith('roll measurement lost')
+    assert fvi._gate.counts['future'] == 1
+    assert spin_until(executor, lambda: any(
+        probe.values(s).get('stamps_refused_future') == '1' for s in probe.progress), 5.0)
