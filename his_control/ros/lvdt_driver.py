@@ -19,6 +19,7 @@ from functools import partial
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from his_control.core.errors import ConfigError, MessageError, SampleError
@@ -77,7 +78,9 @@ class LvdtDriverNode(Node):
             self.create_timer(0.5 / p.sample_rate_hz, partial(self._on_serial, self.serial))
         # A few polls per timeout: a dropout is seen at most a quarter timeout late.
         self.create_timer(min(0.05, max(0.005, p.dropout_timeout_s / 4.0)), self._on_poll)
-        self.create_timer(1.0, self._publish_diagnostics)
+        # On the steady clock: /diagnostics never goes silent, in sim time before any /clock.
+        self.create_timer(1.0, self._publish_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'{self.side} LVDT from {self.source} -> '
                                f'{self.resolve_topic_name(f"lvdt/{self.side}/displacement")}')
 

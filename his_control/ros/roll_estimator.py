@@ -21,6 +21,7 @@ from array import array
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -76,7 +77,10 @@ class RollEstimatorNode(Node):
         self._refusals = RefusalLog(self.get_logger())
         self._diag_prev = (self.get_clock().now().nanoseconds, 0, 0.0, 0)
         self.create_timer(1.0 / p.predict_rate_hz, self._on_tick)
-        self.create_timer(1.0, self._on_diagnostics)
+        # On the steady clock: /diagnostics never goes silent, in sim time before any /clock
+        # or when it stalls (the figures are still per second of the node clock).
+        self.create_timer(1.0, self._on_diagnostics,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # --- parameters -----------------------------------------------------------------------
     def _check_change(self, _old: RollEstimatorParams, new: RollEstimatorParams) -> None:
