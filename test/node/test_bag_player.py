@@ -53,8 +53,11 @@ def test_replays_with_timing_clock_and_remap(ros_context: Any, executor: Any,
     probe.create_subscription(JointState, 'replay/truth',
                               lambda m: got.append((time.monotonic_ns(), m)), deep)
     probe.create_subscription(JointState, 'sim/truth', original.append, STATE_QOS)
+    # A deep queue (the player's QoS otherwise): a stalled executor must not drop ticks the
+    # count below relies on.
     probe.create_subscription(Clock, '/clock', lambda m: clocks.append(stamp_to_ns(m.clock)),
-                              CLOCK_QOS)
+                              QoSProfile(depth=1000, reliability=CLOCK_QOS.reliability,
+                                         durability=CLOCK_QOS.durability))
     with Graph(ros_context.get_domain_id(), tmp_path / 'logs') as graph:
         proc = graph.start('bag_player', params={
             'bag': str(STEP), 'rate': RATE, 'start_offset_s': offset_s,
@@ -71,14 +74,18 @@ def test_replays_with_timing_clock_and_remap(ros_context: Any, executor: Any,
     assert rolls == [float(bag.decode(m).position[0]) for m in expected]
     # Timing: arrival times follow the recorded log times at RATE. Tolerances allow for a
     # loaded 2-core machine (a process descheduled for 100 ms); a wrong rate or a burst would
-    # be off by a second or more.
+    # be off by a second or more. Measured against the median offset, not against the first
+    # sample alone (one late first arrival would shift every error).
     arrival = (np.array([t for t, _ in got]) - got[0][0]) / 1e9
     recorded = (np.array([m.log_time_ns for m in expected]) - expected[0].log_time_ns) / 1e9
-    error = np.abs(arrival - recorded / RATE)
+    offset = arrival - recorded / RATE
+    error = np.abs(offset - np.median(offset))
     assert np.median(error) < 0.02 and np.percentile(error, 95) < 0.08 and \
         np.max(error) < 0.25, (f'timing error median {np.median(error):.4f} s, p95 '
                                f'{np.percentile(error, 95):.4f} s, max {np.max(error):.4f} s')
-    assert arrival[-1] == pytest.approx(recorded[-1] / RATE, rel=0.05)
+    # The rate itself: the slope of arrival against recorded time (a fit, robust to one late
+    # sample at either end).
+    assert np.polyfit(recorded, arrival, 1)[0] == pytest.approx(1.0 / RATE, rel=0.05)
     # /clock: the bag's time, never backwards, up to the last message; sim-time nodes follow.
     end = expected[-1].log_time_ns
     assert spin_until(executor, lambda: bool(clocks) and clocks[-1] == end and
@@ -110,7 +117,10 @@ def test_loops_until_stopped(ros_context: Any, executor: Any) -> None:
     executor.add_node(node)
     assert spin_until(executor, lambda: node.loops >= 3, 10.0)
     node.stop()
-    assert not node.done.is_set() or node.loops >= 3
+    # stop() ends the replay thread: done is set and no further loop is played.
+    assert node.done.wait(2.0)
+    loops = node.loops
     assert spin_until(executor, lambda: len(got) >= 3 * len(tail), 2.0)
     first = float(got[0].position[0])
     assert [float(m.position[0]) for m in got[len(tail):2 * len(tail)]][0] == first
+    assert node.loops == loops

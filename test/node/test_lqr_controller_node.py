@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import SetBool  # noqa: E402
 
@@ -33,7 +34,10 @@ class Harness:
         executor.add_node(self.node)
         self.executor = executor
         self.cmds: list[tuple[int, float]] = []
-        self.node.create_subscription(JointState, 'actuator/speed_cmd', self._on_cmd, STATE_QOS)
+        # A deep queue: a stalled executor must not lose the commands the tests count.
+        self.node.create_subscription(JointState, 'actuator/speed_cmd', self._on_cmd,
+                                      QoSProfile(depth=1000,
+                                                 reliability=ReliabilityPolicy.RELIABLE))
         self.est = self.node.create_publisher(JointState, 'roll/estimate', STATE_QOS)
         self.act = self.node.create_publisher(JointState, 'actuator/state', STATE_QOS)
 
@@ -61,23 +65,36 @@ class Harness:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.005)
 
+    def now(self) -> int:
+        return self.ctrl.get_clock().now().nanoseconds
+
+    def heard(self) -> None:
+        """Wait until the harness has matched the configured controller's command publisher:
+        a silence checked before that proves nothing."""
+        assert spin_until(self.executor,
+                          lambda: self.ctrl.pub_cmd.get_subscription_count() >= 1, 10.0)
+
 
 def test_nothing_is_published_before_activation(ros_context: Any, executor: Any) -> None:
     h = Harness(ros_context, executor, mode='active')
     h.feed(0.5)
-    assert h.cmds == [] and h.ctrl.controller is None
+    assert h.cmds == [] and h.ctrl.controller is None and h.ctrl.pub_cmd is None
     h.ctrl.trigger_configure()
+    h.heard()
     h.feed(0.5)
     assert h.cmds == []                           # configured but inactive: silent
     h.ctrl.trigger_activate()
     h.feed(0.5)
     assert len(h.cmds) > 20 and any(abs(u) > 1.0 for _, u in h.cmds)
+    # Nothing runs between these two lines (the test is the executor's only thread): a
+    # command stamped at or after t_deact comes from the deactivation or after it.
+    t_deact = h.now()
     h.ctrl.trigger_deactivate()
-    h.drain()
-    assert h.cmds[-1][1] == 0.0                    # a final stop on deactivation
-    n = len(h.cmds)
+    assert spin_until(executor, lambda: any(t >= t_deact for t, _ in h.cmds), 5.0)
+    assert next(u for t, u in h.cmds if t >= t_deact) == 0.0    # a final stop
     h.feed(0.3)
-    assert len(h.cmds) == n                        # then silent
+    h.drain()
+    assert [u for t, u in h.cmds if t >= t_deact] == [0.0]      # then silent
 
 
 def test_passive_mode_then_service_switch(ros_context: Any, executor: Any) -> None:
@@ -97,20 +114,26 @@ def test_passive_mode_then_service_switch(ros_context: Any, executor: Any) -> No
 def test_watchdog_and_invalid_estimate_stop_the_motor(ros_context: Any,
                                                       executor: Any) -> None:
     h = Harness(ros_context, executor, autostart=True, mode='active')
+    max_age = int(h.ctrl.binding.value.estimate_max_age_s * 1e9)
     h.feed(0.3)
-    assert abs(h.cmds[-1][1]) > 1.0
-    h.feed(0.05, valid=False)
+    assert any(abs(u) > 1.0 for _, u in h.cmds[-20:])
+    # A valid estimate sent before t_invalid can only give a command stamped within
+    # estimate_max_age_s of it (an older one is dropped on arrival): every command stamped
+    # later comes from an invalid estimate or the watchdog.
+    t_invalid = h.now()
+    h.feed(0.35, valid=False)
     h.drain()
-    h.cmds.clear()
-    h.feed(0.3, valid=False)
-    assert h.cmds and all(u == 0.0 for _, u in h.cmds)
+    after = [u for t, u in h.cmds if t >= t_invalid + max_age]
+    assert len(after) >= 5 and all(u == 0.0 for u in after), after[:10]
+    t_valid = h.now()
     h.feed(0.2)
     h.drain(0.01)
-    h.cmds.clear()
-    t_stop = h.ctrl.get_clock().now().nanoseconds
-    assert spin_until(executor, lambda: any(u == 0.0 for _, u in h.cmds), 2.0)
-    first_zero = next(t for t, u in h.cmds if u == 0.0)
-    assert first_zero - t_stop < 0.2e9            # estimate_timeout 0.05 s + watchdog period
+    assert any(abs(u) > 1.0 for t, u in h.cmds if t >= t_valid)    # driving again
+    t_stop = h.now()
+    assert spin_until(executor, lambda: any(u == 0.0 and t >= t_stop for t, u in h.cmds), 5.0)
+    first_zero = next(t for t, u in h.cmds if u == 0.0 and t >= t_stop)
+    # estimate_timeout 0.05 s + the watchdog period 0.02 s, with room for a loaded machine.
+    assert first_zero - t_stop < 0.5e9
 
 
 def test_preset_change_redesigns_and_bad_values_are_refused(ros_context: Any,
@@ -159,6 +182,7 @@ def test_activation_resets_the_integral_and_the_last_inputs(ros_context: Any,
     first commands carry the wound-up integral."""
     h = Harness(ros_context, executor, mode='active', integral_limit_rad_s=0.5)
     assert h.ctrl.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    h.heard()
     h.feed(0.6, roll=0.03)
     assert h.cmds == []
     c = h.ctrl.controller

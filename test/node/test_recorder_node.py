@@ -211,13 +211,18 @@ def test_sigint_sigterm_close_and_sigkill_leaves_a_readable_bag(ros_context: Any
     domain = ros_context.get_domain_id()
     node = rclpy.create_node('sig_source', context=ros_context)
     pub = node.create_publisher(JointState, 'sig/data', RELIABLE_DEEP)
-    written: dict[str, int] = {}
+    # messages_written of each recorder, one entry per diagnostic (1 Hz), in order.
+    reports: dict[str, list[int]] = {}
 
     def on_diagnostics(arr: DiagnosticArray) -> None:
         for st in arr.status:
             if st.name == 'mcap_recorder: bag':
                 values = {kv.key: kv.value for kv in st.values}
-                written[Path(st.hardware_id).name] = int(values['messages_written'])
+                reports.setdefault(Path(st.hardware_id).name, []).append(
+                    int(values['messages_written']))
+
+    def written(name: str) -> int:
+        return reports[name][-1] if reports.get(name) else 0
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, STATE_QOS)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -233,12 +238,24 @@ def test_sigint_sigterm_close_and_sigkill_leaves_a_readable_bag(ros_context: Any
             time.sleep(0.05)
         # Markers until every recorder says (on /diagnostics) it has written one.
         deadline = time.monotonic() + 20.0
-        while not all(written.get(name, 0) > 0 for name in sigs):
-            assert time.monotonic() < deadline, f'recorders not receiving: {written}'
+        while not all(written(name) > 0 for name in sigs):
+            assert time.monotonic() < deadline, f'recorders not receiving: {reports}'
             pub.publish(JointState(name=['i'], position=[-1.0]))
             ex.spin_once(timeout_sec=0.01)
+        markers = {name: written(name) for name in sigs}     # at least these many markers
         n = publish_at([pub], 500.0, 1.0)
-        time.sleep(1.0)                     # > chunk_interval_s: every chunk is on disk
+
+        def settled(name: str) -> bool:
+            # Everything published is written (markers still in flight too: two reports a
+            # second apart agree), and the recorder's 0.1 s tick has had a whole second to
+            # put the last chunk (chunk_interval_s 0.2) on disk.
+            r = reports.get(name, [])
+            return len(r) >= 2 and r[-1] == r[-2] >= markers[name] + n
+        deadline = time.monotonic() + 30.0
+        while not all(settled(name) for name in sigs):
+            assert time.monotonic() < deadline, f'recorders not done writing: {reports}'
+            graph.check_alive()
+            ex.spin_once(timeout_sec=0.05)
         for name, sig in sigs.items():
             os.killpg(procs[name].popen.pid, sig)
         codes = {name: p.popen.wait(timeout=15) for name, p in procs.items()}
