@@ -26,7 +26,8 @@ above 1024 kB/min (8192 with ``--quick``) FAILs; the last window's median / p99 
 interval worse than 2x the first window's plus 1 ms / 5 ms / 5 ms FAILs; rig samples skipped
 (overruns) in the last window more than in the first plus 1 % of a window's samples FAILs;
 no drop seen or no active command FAILs (the loop was not closed). ``--quick`` uses 5 s
-windows and looser timing limits (median 2 x + 5 ms, p99s 3 x + 20 ms).
+windows and does not judge the timing drift or the overruns (printed as notes): on a shared
+machine 5 s windows measure the neighbours' load more than the loop.
 
     .venv/bin/python bench/soak.py --quick          # ~25 s of loop, thresholds for it
     .venv/bin/python bench/soak.py --minutes 10     # the soak
@@ -89,8 +90,12 @@ class Limits:
     * The loop is closed: drops seen in sim/truth and active commands issued. The drop
       peaks are printed, not judged: how well the loop controls depends on the CPU the
       neighbours leave it (a starved loop goes stale and the drop is nearly passive).
-    * ``--quick``: 5 s windows hold ~1000 commands, so a p99 is the tenth-worst sample;
-      the first window also holds the start-up. Median 2 x + 5 ms, p99s 3 x + 20 ms there.
+    * ``--quick`` (``judge_timing`` False): 5 s windows hold ~1000 commands, so a p99 is the
+      tenth-worst sample, and the first window also holds the start-up; one stall of a
+      neighbour's making in the last window (a test suite on the same 2 cores) reads as a
+      drift. The quick run judges losses, memory and the closed loop only; its timing
+      figures are printed, and the drift is printed as a note (looser limits there: median
+      2 x + 5 ms, p99s 3 x + 20 ms). The full run judges the drift.
     """
 
     mem_slope_kb_min: float = 1024.0
@@ -101,11 +106,12 @@ class Limits:
     interval_p99_factor: float = 2.0
     interval_p99_slack_ms: float = 5.0
     overrun_fraction: float = 0.01
+    judge_timing: bool = True
 
 
 QUICK_LIMITS = Limits(mem_slope_kb_min=8192.0, age_median_slack_ms=5.0, age_p99_factor=3.0,
                       age_p99_slack_ms=20.0, interval_p99_factor=3.0,
-                      interval_p99_slack_ms=20.0)
+                      interval_p99_slack_ms=20.0, judge_timing=False)
 
 
 @dataclass
@@ -167,8 +173,33 @@ class Figures:
 
 # --- the verdict ------------------------------------------------------------------------------
 
+def timing_drift(fig: Figures, lim: Limits) -> list[str]:
+    """Drift of the loop timing and of the rig overruns, last window against the first."""
+    bad: list[str] = []
+    if len(fig.timing) < 2:
+        return bad
+    first, last = fig.timing[0], fig.timing[-1]
+    for name, a, b, factor, slack in (
+            ('median estimate age', first.age_median_ms, last.age_median_ms,
+             lim.age_median_factor, lim.age_median_slack_ms),
+            ('p99 estimate age', first.age_p99_ms, last.age_p99_ms,
+             lim.age_p99_factor, lim.age_p99_slack_ms),
+            ('p99 command interval', first.interval_p99_ms, last.interval_p99_ms,
+             lim.interval_p99_factor, lim.interval_p99_slack_ms)):
+        if not (math.isfinite(a) and math.isfinite(b)):
+            bad.append(f'{name}: no figure in the first or last window')
+        elif b > factor * a + slack:
+            bad.append(f'{name} drifted: {b:.2f} ms in the last window against '
+                       f'{a:.2f} ms in the first (limit {factor * a + slack:.2f})')
+    allowed = first.overruns + lim.overrun_fraction * last.window_samples
+    if last.overruns > allowed:
+        bad.append(f'rig overruns: {last.overruns} samples skipped in the last window '
+                   f'against {first.overruns} in the first (limit {allowed:.0f})')
+    return bad
+
+
 def verdict(fig: Figures, lim: Limits) -> list[str]:
-    """The reasons to FAIL (empty: PASS)."""
+    """The reasons to FAIL (empty: PASS); the timing drift only if ``lim.judge_timing``."""
     bad: list[str] = []
     if not fig.topics:
         bad.append('no topic could be checked')
@@ -189,23 +220,8 @@ def verdict(fig: Figures, lim: Limits) -> list[str]:
     if len(fig.timing) < 2:
         bad.append(f'{len(fig.timing)} timing windows: need a first and a last')
     else:
-        first, last = fig.timing[0], fig.timing[-1]
-        for name, a, b, factor, slack in (
-                ('median estimate age', first.age_median_ms, last.age_median_ms,
-                 lim.age_median_factor, lim.age_median_slack_ms),
-                ('p99 estimate age', first.age_p99_ms, last.age_p99_ms,
-                 lim.age_p99_factor, lim.age_p99_slack_ms),
-                ('p99 command interval', first.interval_p99_ms, last.interval_p99_ms,
-                 lim.interval_p99_factor, lim.interval_p99_slack_ms)):
-            if not (math.isfinite(a) and math.isfinite(b)):
-                bad.append(f'{name}: no figure in the first or last window')
-            elif b > factor * a + slack:
-                bad.append(f'{name} drifted: {b:.2f} ms in the last window against '
-                           f'{a:.2f} ms in the first (limit {factor * a + slack:.2f})')
-        allowed = first.overruns + lim.overrun_fraction * last.window_samples
-        if last.overruns > allowed:
-            bad.append(f'rig overruns: {last.overruns} samples skipped in the last window '
-                       f'against {first.overruns} in the first (limit {allowed:.0f})')
+        if lim.judge_timing:
+            bad.extend(timing_drift(fig, lim))
         if any(w.commands == 0 for w in fig.timing):
             bad.append('a timing window without commands')
     if not fig.drop_peaks_deg:
@@ -814,12 +830,16 @@ def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
               f'{m.slope_kb_min:.0f} | {cpu:.1f} | '
               f'{100 * cpu / max(info.get("elapsed_s", 1.0), 1e-9):.0f} % | {trace} |')
     print()
+    judged = '' if lim.judge_timing else ' (not judged with --quick: notes only)'
     print(f'thresholds: no message lost; RSS slope <= {lim.mem_slope_kb_min:.0f} kB/min; last '
           f'window median age <= {lim.age_median_factor:g} x first + '
           f'{lim.age_median_slack_ms:g} ms, p99 age and p99 interval <= '
           f'{lim.age_p99_factor:g} x first + {lim.age_p99_slack_ms:g} ms; overruns in the '
-          f'last window <= first + {100 * lim.overrun_fraction:g} % of its samples; drops '
-          'seen and active commands issued')
+          f'last window <= first + {100 * lim.overrun_fraction:g} % of its samples{judged}; '
+          'drops seen and active commands issued')
+    if not lim.judge_timing:
+        for note in timing_drift(fig, lim):
+            print(f'timing note: {note}')
     bad = verdict(fig, lim)
     print('verdict: PASS' if not bad else 'verdict: FAIL: ' + '; '.join(bad))
     return bad

@@ -4,7 +4,8 @@ The quick run is the whole soak shortened to ~25 s (the graph as separate proces
 recorder, the bag read back). The other tests feed the script's own counting and verdict
 functions fabricated figures: a lost message, a sequence gap, a stamp hole, recorder loss
 counters, memory growth, timing drift, a loop that is not closed each make it FAIL, and
-``main`` then exits 1.
+``main`` then exits 1. The quick run does not judge the timing drift (a neighbour's load in
+its 5 s windows reads as one); it still fails on every loss, memory and the closed loop.
 """
 from __future__ import annotations
 
@@ -130,6 +131,37 @@ def test_verdict_fails_on_timing_drift_and_overruns() -> None:
     fig = good_figures()
     fig.timing[-1].overruns = 200                          # > 0 + 1 % of 12000
     assert any('rig overruns' in b for b in soak.verdict(fig, soak.Limits()))
+
+
+def test_quick_limits_note_the_drift_and_judge_the_rest(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """The quick run: a drift that FAILs the full run is a note only; a loss, a sequence gap,
+    the recorder's counters, a gross leak and an open loop still FAIL it."""
+    fig = good_figures()
+    fig.timing[-1].age_median_ms = 40.0                    # > 2 x 5 + 5
+    fig.timing[-1].interval_p99_ms = 90.0                  # > 3 x 12 + 20
+    fig.timing[-1].overruns = 500
+    assert len(soak.timing_drift(fig, soak.QUICK_LIMITS)) == 3
+    assert len(soak.verdict(fig, soak.Limits())) == 3
+    assert soak.verdict(fig, soak.QUICK_LIMITS) == []
+    monkeypatch.setattr(soak, 'run', lambda args, work: fig)
+    assert soak.main(['--quick']) == 0
+    out = capsys.readouterr().out
+    assert 'timing note: median estimate age drifted' in out and 'verdict: PASS' in out
+    for spoil in (lambda f: setattr(f.topics[1], 'recorded', 11999),
+                  lambda f: setattr(f.topics[3], 'seq_gaps', 1),
+                  lambda f: f.recorder.__setitem__('write_errors', 1),
+                  lambda f: f.memory.__setitem__('sim_rig',
+                                                 soak.MemTrend(7e4, 9e4, 9000.0, 20)),
+                  lambda f: f.info.__setitem__('active_commands', 0),
+                  lambda f: setattr(f, 'drop_peaks_deg', []),
+                  lambda f: setattr(f.timing[0], 'commands', 0)):
+        bad_fig = dataclasses.replace(fig, topics=[dataclasses.replace(t) for t in fig.topics],
+                                      recorder=dict(fig.recorder), memory=dict(fig.memory),
+                                      timing=[dataclasses.replace(w) for w in fig.timing],
+                                      info=dict(fig.info))
+        spoil(bad_fig)
+        assert len(soak.verdict(bad_fig, soak.QUICK_LIMITS)) == 1
 
 
 def test_verdict_fails_when_the_loop_is_not_closed() -> None:

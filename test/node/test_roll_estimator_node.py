@@ -140,10 +140,19 @@ def test_estimate_follows_the_measurements(ros_context: Any, executor: Any) -> N
     P = np.array(cov.data).reshape(3, 3)
     np.testing.assert_array_equal(P, P.T)
     assert np.sqrt(P[0, 0]) == pytest.approx(last.effort[2], rel=1e-12)
-    status = probe.msgs['diag'][-1].status[0]
+    # The diagnostics (1 Hz) catch up with what was streamed: wait for one that says so,
+    # rather than reading whichever came last.
+
+    def paired(msg: DiagnosticArray) -> int:
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        return int(values['samples_paired'])
+    assert spin_until(executor, lambda: any(paired(m) > 100 for m in probe.msgs['diag']),
+                      10.0), [paired(m) for m in probe.msgs['diag']]
+    diag = next(m for m in probe.msgs['diag'] if paired(m) > 100)
+    status = diag.status[0]
     assert status.name == 'roll_estimator'
     values = {kv.key: kv.value for kv in status.values}
-    assert int(values['samples_paired']) > 100 and values['mean_nis'] != 'n/a'
+    assert values['mean_nis'] != 'n/a'
     assert est.core.filter.stats.updates > 100
 
 
