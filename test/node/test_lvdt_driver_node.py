@@ -14,6 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from his_control.core.errors import ConfigError
@@ -47,11 +48,16 @@ class Probe:
         self.raw = self.node.create_publisher(Vector3Stamped, f'lvdt/{side}/raw', SENSOR_QOS)
         self.points: list[PointStamped] = []
         self.statuses: list[DiagnosticStatus] = []
+        self.stamped: list[tuple[int, DiagnosticStatus]] = []   # (array stamp, status)
         self.node.create_subscription(PointStamped, f'lvdt/{side}/displacement',
                                       self.points.append, SENSOR_QOS)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics',
-                                      lambda m: self.statuses.extend(m.status), STATE_QOS)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
+                                      STATE_QOS)
         self.side = side
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        self.statuses.extend(msg.status)
+        self.stamped.extend((stamp_to_ns(msg.header.stamp), s) for s in msg.status)
 
     def connected(self, driver: LvdtDriverNode) -> bool:
         return driver.pub.get_subscription_count() > 0 and \
@@ -129,12 +135,19 @@ def test_topic_backend_publishes_good_samples_and_drops_bad_ones(ros_context: An
     for volts, fault, level in ((float('nan'), 'nan', DiagnosticStatus.ERROR),
                                 (10.5, 'out_of_stroke', DiagnosticStatus.ERROR),
                                 (1.0 + 0.013 * k + 2.0, 'spike', DiagnosticStatus.WARN)):
-        bad_stamps.append(bad(volts))
-        # Reported at once, not at the next 1 Hz tick (three times in 0.25 s by chance: 2 %).
-        assert spin_until(executor, lambda f=fault: probe.status_where(
-            lambda s: s.message.startswith(f)) is not None, 0.25), fault
-        status = probe.status_where(lambda s, f=fault: s.message.startswith(f))
-        assert status is not None and status.level == level
+        t_before = driver.get_clock().now().nanoseconds
+        bad_stamps.append(bad(volts))      # returns once the driver has taken the sample
+        t_after = driver.get_clock().now().nanoseconds
+
+        def first_report(f: str = fault, t0: int = t_before) -> tuple[int, Any] | None:
+            return next(((t, s) for t, s in probe.stamped if t >= t0 and s.name ==
+                         f'lvdt_driver: {probe.side}' and s.message.startswith(f)), None)
+        assert spin_until(executor, lambda: first_report() is not None, 1.0), fault
+        stamp, status = first_report()
+        # Reported at once, from the sample's own callback (stamped while the driver took
+        # it), not at the next 1 Hz tick: a tick would have to fall in those few ms.
+        assert t_before <= stamp <= t_after, (fault, (stamp - t_before) / 1e6)
+        assert status.level == level
         assert values(status)[f'faults_{fault}'] == '1'
         sent += good(n + 2)
     assert spin_until(executor, lambda: len(probe.points) == 10 + 3 * 2, 3.0)
@@ -334,14 +347,20 @@ def test_with_the_simulated_rig(ros_context: Any, executor: Any) -> None:
     executor.add_node(probe)
     points: dict[str, dict[int, float]] = {'left': {}, 'right': {}}
     truth: dict[int, tuple[float, float]] = {}
+    # Deep queues: the rig publishes from its own thread, whatever the test's executor does.
     for side in points:
         probe.create_subscription(
             PointStamped, f'lvdt/{side}/displacement',
             lambda m, s=side: points[s].__setitem__(stamp_to_ns(m.header.stamp), m.point.z),
-            SENSOR_QOS)
+            QoSProfile(depth=1000, reliability=SENSOR_QOS.reliability))
     probe.create_subscription(JointState, 'sim/truth', lambda m: truth.__setitem__(
-        stamp_to_ns(m.header.stamp), (m.position[4], m.position[5])), STATE_QOS)
-    assert spin_until(executor, lambda: min(len(p) for p in points.values()) >= 200, 10.0)
+        stamp_to_ns(m.header.stamp), (m.position[4], m.position[5])),
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+
+    def matched(side: str) -> int:
+        return sum(1 for t in points[side] if t in truth)
+    assert spin_until(executor, lambda: min(matched(s) for s in points) >= 150, 20.0), \
+        {s: matched(s) for s in points}
     for i, side in enumerate(('left', 'right')):
         errors = [z - truth[t][i] for t, z in points[side].items() if t in truth]
         assert len(errors) >= 150
