@@ -1,7 +1,8 @@
 """Malformed input to every node executable: exit 2, one line naming it, nothing changed.
 
 (Issue 9.) Each executable runs as its own process on a private domain with a bad parameter
-file or ``-p``; all runs start together (they only start up and refuse) so the file stays fast.
+file or ``-p``; the runs go two at a time (they only start up and refuse) so the file stays
+fast; each gets 60 s (three at once with 20 s each was too tight on a loaded 2-core machine).
 Run-time changes out of range are made in-process on a running node: refused with a reason,
 the old value kept, the node still working. Cases covered in the nodes' own test files (e.g.
 ``test_lvdt_driver_node``, ``test_sim_rig_node::test_parameter_changes``) are not repeated.
@@ -31,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[2]
 STEP = ROOT / 'bags' / 'reference' / 'passive_step'
 UNSTABLE = 'num: [1.0]\nden: [1.0, -1.0, 100.0]\ninput_unit: N*m\noutput_unit: rad\n'
 IMPROPER = 'num: [1.0, 2.0, 3.0]\nden: [1.0, 1.0]\ninput_unit: N*m\noutput_unit: rad\n'
-TIMEOUT_S = 20.0
+TIMEOUT_S = 60.0
 
 
 def _file(node: str, body: str) -> str:
@@ -181,11 +182,12 @@ def _exe(name: str) -> str:
 
 @pytest.fixture(scope='module')
 def results(work: Path) -> Iterator[dict[str, tuple[int | str, str, str]]]:
-    """Every case of CASES, run at once (3 at a time) on one private domain."""
+    """Every case of CASES, two at a time (the machine's two cores) on one private domain."""
     snapshot = {p.name: p.read_bytes() for p in (work / 'existing').iterdir()}
     with claim_domain() as claim:
         env = dict(os.environ, ROS_DOMAIN_ID=str(claim.domain_id), PYTHONUNBUFFERED='1',
-                   RCUTILS_COLORIZED_OUTPUT='0')
+                   RCUTILS_COLORIZED_OUTPUT='0',
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         jobs = {}
         for case, (exe, text, args, _) in CASES.items():
             cmd = [_exe(exe), '--ros-args']
@@ -195,7 +197,7 @@ def results(work: Path) -> Iterator[dict[str, tuple[int | str, str, str]]]:
                 path.write_text(text)
                 cmd += ['--params-file', str(path)]
             jobs[case] = cmd + _substitute(args, work)
-        with ThreadPoolExecutor(3) as pool:
+        with ThreadPoolExecutor(2) as pool:
             futures = {case: pool.submit(_run, cmd, env) for case, cmd in jobs.items()}
             out = {case: f.result() for case, f in futures.items()}
     out['_existing_unchanged'] = (0, str(snapshot == {p.name: p.read_bytes() for p in
@@ -236,9 +238,10 @@ def test_player_replays_a_truncated_bag_with_one_warning_and_leaves_it(
     before = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in bag.iterdir()}
     with claim_domain() as claim:
         env = dict(os.environ, ROS_DOMAIN_ID=str(claim.domain_id), PYTHONUNBUFFERED='1',
-                   RCUTILS_COLORIZED_OUTPUT='0')
+                   RCUTILS_COLORIZED_OUTPUT='0',
+                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
         rc, out, err = _run([_exe('bag_player'), '--ros-args', '-p', f'bag:={bag}',
-                             '-p', 'rate:=50.0', '-p', 'delay_s:=0.0'], env, 12.0)
+                             '-p', 'rate:=50.0', '-p', 'delay_s:=0.0'], env)
     # The replay reaches the end of what could be read, and the player exits cleanly.
     assert rc == 0 and 'end of the bag' in out + err, (rc, out, err)
     warnings = [line for line in (out + err).splitlines() if 'truncated' in line]

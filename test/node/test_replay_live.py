@@ -40,12 +40,14 @@ NS = 1_000_000_000
 
 def test_live_estimate_reproduces_the_recorded_one(
         ros_context: Any, executor: Any, tmp_path: Path) -> None:
-    bag = read_bag(STEP, ['roll/estimate'])
+    bag = read_bag(STEP, ['roll/estimate', 'lvdt/left/raw'])
+    played_end = bag.on('lvdt/left/raw')[0].log_time_ns + 6 * NS
     recorded: dict[int, float] = {}
     for m in bag.on('roll/estimate'):
         msg = bag.decode(m)
         if msg.position[1] > 0.5:
             recorded[stamp_to_ns(msg.header.stamp)] = float(msg.position[0])
+    last = max(t for t in recorded if t <= played_end)
     probe = rclpy.create_node('probe', context=ros_context, parameter_overrides=[
         Parameter('use_sim_time', value=True)])
     executor.add_node(probe)
@@ -65,15 +67,20 @@ def test_live_estimate_reproduces_the_recorded_one(
                         params={**common, 'side': side})
         graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
                     params=common)
-        assert spin_until(executor, lambda: probe.count_publishers('roll/estimate') > 0,
-                          15.0), 'roll_estimator did not start'
+        # The estimator and both drivers are up (the player itself waits for its own
+        # subscribers, the drivers, not for the drivers' displacements to be heard).
+        topics = ('roll/estimate', 'lvdt/left/displacement', 'lvdt/right/displacement')
+        assert spin_until(executor, lambda: all(probe.count_publishers(t) > 0 for t in topics),
+                          30.0), {t: probe.count_publishers(t) for t in topics}
         player = graph.start('bag_player', params={
             'bag': str(STEP), 'rate': 0.5, 'duration_s': 6.0,
             'topics': 'lvdt/left/raw,lvdt/right/raw,actuator/state',
             'delay_s': 1.0, 'wait_for_subscribers': 1})
         assert spin_until(executor, lambda: not player.alive(), 30.0), 'replay never ended'
         assert player.popen.returncode == 0, player.log_tail()
-        spin_until(executor, lambda: False, 0.5)       # the last estimates in flight
+        # The last estimates in flight: until the live one reaches the end of what was
+        # played (bounded: a lost last sample is judged by the counts below).
+        spin_until(executor, lambda: bool(live) and max(live) >= last - NS // 20, 5.0)
         for proc in graph.nodes[:3]:
             assert proc.alive(), proc.log_tail()
     assert live, 'no valid live estimate'

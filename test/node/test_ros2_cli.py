@@ -38,6 +38,7 @@ TOOLS = ROOT.parent / 'shared' / 'ros2-tools'
 VENV = Path(os.environ.get('HIS_ROS2_TOOLS_VENV',
                            Path.home() / '.cache' / 'his_control' / 'ros2-tools'))
 CLI_TIMEOUT_S = 120.0
+GRAPH_TRIES = 4
 READY_S = 90.0
 
 
@@ -55,8 +56,16 @@ class Cli:
                               capture_output=True, text=True, timeout=CLI_TIMEOUT_S)
 
     def graph(self, verb: str, *args: str) -> subprocess.CompletedProcess[str]:
-        """A verb that discovers the graph: without the daemon, give discovery time."""
-        return self(verb, *args[:1], '--no-daemon', '--spin-time', '3', *args[1:])
+        """A verb that discovers the graph: without the daemon, give discovery time.
+
+        On a loaded machine discovery can take longer than the spin time; the verb then
+        refuses before it sends anything ('Node not found'), so that answer alone is retried.
+        """
+        for _ in range(GRAPH_TRIES - 1):
+            result = self(verb, *args[:1], '--no-daemon', '--spin-time', '5', *args[1:])
+            if 'Node not found' not in result.stdout + result.stderr:
+                return result
+        return self(verb, *args[:1], '--no-daemon', '--spin-time', '5', *args[1:])
 
 
 @pytest.fixture(scope='module')

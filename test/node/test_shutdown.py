@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 BAG = ROOT / 'bags' / 'reference' / 'passive_step'
 RUNS = int(os.environ.get('HIS_SHUTDOWN_RUNS', '4'))
-PARALLEL = 3
+PARALLEL = 2           # a loaded 2-core machine: more in parallel starve each other
 #: From SIGINT to exit: the bound the issue saw broken (an lvdt_driver still running 10 s
 #: after SIGINT). The interpreter's and Fast DDS's teardown take up to ~2 s of it on a
 #: loaded 2-core machine; the spin loop itself ends within 0.1 s.
