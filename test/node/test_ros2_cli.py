@@ -61,11 +61,12 @@ class Cli:
         On a loaded machine discovery can take longer than the spin time; the verb then
         refuses before it sends anything ('Node not found'), so that answer alone is retried.
         """
-        for _ in range(GRAPH_TRIES - 1):
-            result = self(verb, *args[:1], '--no-daemon', '--spin-time', '5', *args[1:])
+        cmd = (verb, *args[:1], '--no-daemon', '--spin-time', '3', *args[1:])
+        for _ in range(GRAPH_TRIES):
+            result = self(*cmd)
             if 'Node not found' not in result.stdout + result.stderr:
-                return result
-        return self(verb, *args[:1], '--no-daemon', '--spin-time', '5', *args[1:])
+                break
+        return result
 
 
 @pytest.fixture(scope='module')
