@@ -24,6 +24,7 @@ serialized subscriptions with ``SystemError: null argument to internal routine``
 """
 from __future__ import annotations
 
+import faulthandler
 import signal
 from types import FrameType
 from typing import Any, Callable, Sequence
@@ -40,6 +41,8 @@ from rclpy.signals import SignalHandlerOptions
 from his_control.core.errors import ConfigError, HisControlError
 
 EXECUTORS = ('events', 'single', 'multi')
+#: The longest a process may take from the end of its spin to its exit (s).
+TEARDOWN_S = 8.0
 DEFAULT_EXECUTOR = 'events'
 #: Longest wait inside one executor slice: how long a stop request waits at most.
 SPIN_SLICE_S = 0.1
@@ -146,7 +149,10 @@ def run_nodes(name: str, factories: Sequence[Callable[[], Node]],
               args: list[str] | None = None, executor: str | None = None,
               default_executor: str = DEFAULT_EXECUTOR) -> None:
     """Build every node, then spin them on one executor (the nodes' ``executor`` parameter,
-    which must agree, unless ``executor`` is given) until Ctrl-C or shutdown."""
+    which must agree, unless ``executor`` is given) until Ctrl-C or shutdown.
+
+    For a process's ``main()`` only: from the end of the spin the process has ``TEARDOWN_S``
+    to exit (faulthandler ends it after that, printing where each thread was)."""
     try:
         # No rclpy signal handlers: they shut the context down under a running callback.
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -178,6 +184,10 @@ def run_nodes(name: str, factories: Sequence[Callable[[], Node]],
         if rclpy.ok():
             raise
     finally:
+        # A teardown that hangs (seen once in a Fast DDS participant's destruction under
+        # load) must not leave the process running: past TEARDOWN_S faulthandler's own
+        # thread (it needs no GIL) prints where every thread is and exits the process.
+        faulthandler.dump_traceback_later(TEARDOWN_S, exit=True)
         # Nothing spins any more: stop the nodes' own threads (a node with one has
         # ``stop()``: the player's replay), destroy the nodes (timers, publishers) while the
         # context is still valid, then shut it down.
