@@ -10,7 +10,9 @@ import pytest
 BENCH = Path(__file__).resolve().parents[2] / 'bench'
 
 
-@pytest.mark.parametrize('script', sorted(p.name for p in BENCH.glob('bench_*.py')))
+#: bench_flood's quick mode runs once, in the test below that also reads its table.
+@pytest.mark.parametrize('script', sorted(p.name for p in BENCH.glob('bench_*.py')
+                                          if p.name != 'bench_flood.py'))
 def test_benchmark_quick_mode(script: str, tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, str(BENCH / script), '--quick'], cwd=tmp_path,
                             capture_output=True, text=True, timeout=300)
@@ -24,6 +26,7 @@ def test_flood_benchmark_floods_the_rig(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, str(BENCH / 'bench_flood.py'), '--quick'],
                             cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
+    assert '|' in result.stdout, 'a benchmark prints a table'
     rows = {line.split('|')[1].strip(): [c.strip() for c in line.split('|')[2:-1]]
             for line in result.stdout.splitlines() if line.startswith('| ') and
             not line.startswith('| flood')}
