@@ -281,8 +281,13 @@ class SimRigNode(Node):
 
     def _on_diagnostics(self) -> None:
         p = self.binding.value
+        # One consistent snapshot: the physics thread steps (t_ns moves) before it publishes
+        # and counts the sample; read apart, the stamp ran one sample ahead of the count.
+        with self._lock:
+            t_ns, published, overruns = self.rig.t_ns, self._published, self._overruns
+            misses = self._lockstep_misses
         wall_s = (self._wall.now().nanoseconds - self._wall_start) / 1e9
-        sim_s = (self.rig.t_ns - self._sim_start) / 1e9
+        sim_s = (t_ns - self._sim_start) / 1e9
         gate = self.rig.command_gate
         level = DiagnosticStatus.OK
         message = 'running'
@@ -292,13 +297,13 @@ class SimRigNode(Node):
         if last_error:
             level, message = DiagnosticStatus.WARN, last_error
         arr = DiagnosticArray()
-        arr.header.stamp = ns_to_stamp(self.rig.t_ns)
+        arr.header.stamp = ns_to_stamp(t_ns)
         arr.status.append(diag_status('sim_rig: rig', 'sim_rig', level, message, {
-            'sim_time_s': f'{self.rig.t_ns / 1e9:.3f}',
+            'sim_time_s': f'{t_ns / 1e9:.3f}',
             'real_time_factor': f'{sim_s / wall_s:.3f}' if wall_s > 0 else 'n/a',
-            'samples_published': self._published,
-            'overruns': self._overruns,
-            'lockstep_misses': self._lockstep_misses,
+            'samples_published': published,
+            'overruns': overruns,
+            'lockstep_misses': misses,
             'commands_rejected': gate.rejected,
             **{f'commands_rejected_{k}': v for k, v in gate.counts.items()},
             'command_timed_out': gate.timed_out,

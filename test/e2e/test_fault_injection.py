@@ -1009,8 +1009,12 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     assert moving.size > 100, 'the sweep never excited the rig'
     end = moving[-1]
     assert np.all(d[end + 1:] == 0.0) and end + 10 < d.size
-    start = int(np.searchsorted(t, line[0, 0]))
     ramp = (t[end] + PERIOD_S * NS - line[0, 0]) / NS
+    # The ramp as the rig applied it: from the first sample holding one of the ramp's
+    # commands (the rig applies each command exactly) to the first zero.
+    ramp_values = set(line[:, 1].tolist())
+    start = next(j for j in range(int(np.searchsorted(t, line[0, 0])), end + 1)
+                 if d[j] in ramp_values)
     steps = np.abs(np.diff(d[start:end + 2]))
     peak_deg = math.degrees(float(np.max(np.abs(roll))))
     print(f'FVI sweep, roll limit {limit_deg:g} deg: aborted ({aborted.values["reason"]}), '
@@ -1023,7 +1027,11 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     assert span == pytest.approx(ramp_s, abs=max(2 * period_s, 1.5 * gap_s))
     assert len(line) >= 0.5 * span / period_s
     assert ramp == pytest.approx(ramp_s, abs=0.1 + gap_s)
-    assert np.max(steps) <= 0.1 * abs(line[0, 1])    # no step: an instant stop would be 100 %
+    # No step: an instant stop would be |u0|. Each step the rig applied is the ramp's slope
+    # times the time between the two commands behind it, at most the longest gap the sweep
+    # published with (a loaded machine delays its ticks) and a rig period.
+    step_bound = max(0.1 * abs(line[0, 1]), 1.5 * slope * (gap_s + PERIOD_S))
+    assert np.max(steps) <= step_bound < 0.5 * abs(line[0, 1])
     assert peak_deg < 3.0 * limit_deg       # without the abort: about 2.7 deg
     assert float(aborted.values['peak_roll_deg']) >= limit_deg
     # The probe matched before the first command: it heard every command the sweep sent.
