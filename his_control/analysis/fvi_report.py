@@ -378,11 +378,12 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
                    reference: PlantModel | None = None, note: str = '') -> Analysis:
     """Fit the points and judge the fit; the report text. Writes nothing.
 
-    The model is refused (``Analysis.refused`` says why, ``model`` None) when the points are
-    too few, when any point is below ``fit.min_coherence`` or ``fit.min_snr_db``, when the
-    orders have more coefficients than the points can check (unless
-    ``fit.allow_overparameterised``) or when the fit is unstable (unless
-    ``fit.allow_unstable``).
+    Points below ``fit.min_coherence`` or ``fit.min_snr_db`` are left out of the fit (the
+    report lists them and why). The model is refused (``Analysis.refused`` says why,
+    ``model`` None) when there are no points, when half of them or more are below the
+    thresholds (a sweep of noise, a rig that did not answer), when the orders have more
+    coefficients than the good points can check (unless ``fit.allow_overparameterised``) or
+    when the fit is unstable (unless ``fit.allow_unstable``).
     """
     fp = params.fit
     units = UNITS[params.model_units]
@@ -397,22 +398,29 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
     lines += [f'{len(points)} point(s), {params.excitation} excitation, '
               f'{params.f_min_hz:g}-{params.f_max_hz:g} Hz, amplitude {params.amplitude_nm:g} '
               'N*m.', '']
-    over = fp.overparameterised(len(points)) if points else ''
-    try:
-        if not points:
-            raise ModelError('no points')
-        if over and not fp.allow_overparameterised:
-            raise ModelError(f'over-parameterised: {over}; fit.allow_overparameterised to '
-                             'fit anyway (his_fvi_analyze --allow-overparameterised)')
-        fit = fit_points(points, fp)
-    except HisControlError as exc:
-        refused = str(exc)
-    if not refused and failed:
+    bad = {id(p) for p, _ in failed}
+    good = [p for p in points if id(p) not in bad]
+    over = fp.overparameterised(len(good)) if good else ''
+    if failed and 2 * len(failed) >= len(points):
         shown = '; '.join(f'{p.f_hz:.4g} Hz ({why})' for p, why in failed[:4])
         more = f'; and {len(failed) - 4} more' if len(failed) > 4 else ''
         refused = (f'{len(failed)} of {len(points)} point(s) below the quality thresholds '
                    f'(coherence >= {fp.min_coherence:g}, SNR >= {fp.min_snr_db:g} dB): '
                    f'{shown}{more}')
+    try:
+        if not points:
+            raise ModelError('no points')
+        if not good:
+            raise ModelError(refused)
+        if over and not fp.allow_overparameterised:
+            raise ModelError(f'over-parameterised: {over}; fit.allow_overparameterised to '
+                             'fit anyway (his_fvi_analyze --allow-overparameterised)')
+        fit = fit_points(good, fp)
+    except HisControlError as exc:
+        refused = refused or str(exc)
+    if fit is not None and failed and not refused:
+        lines += [f'{len(failed)} of {len(points)} point(s) below the quality thresholds '
+                  'left out of the fit (listed below).', '']
     if fit is not None and not refused and not fit.tf.is_stable() and not fp.allow_unstable:
         bad = [p for p in fit.tf.poles() if p.real >= 0.0]
         refused = (f'the fit is unstable: {len(bad)} pole(s) with Re >= 0 (' + ', '.join(
@@ -448,7 +456,7 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
                           f'{reference.input_unit}): ' + ', '.join(
                               f'{k} {v:+.3f} %' for k, v in errors.items()), '']
     elif refused:
-        lines += [f'**No model: {refused}**', '']
+        lines += [f'**Model refused, no model.yaml written: {refused}**', '']
     if failed:
         lines += [f'Points below the quality thresholds (coherence >= {fp.min_coherence:g}, '
                   f'SNR >= {fp.min_snr_db:g} dB):', '',

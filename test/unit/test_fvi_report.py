@@ -178,26 +178,34 @@ def test_points_below_the_quality_thresholds_withhold_the_model(session: FviSess
                                                                 tmp_path: Path) -> None:
     from dataclasses import replace
     points = list(session.points)
-    # No rig: a line of noise, -6 dB; a transient: coherence 0.14 (issue 13).
+    # A line of noise, -6 dB; a transient: coherence 0.14 (issue 13). Two of 20: left out of
+    # the fit, listed in the report; the model comes from the 18 good points.
     points[3] = replace(points[3], std=2.0 * abs(points[3].g))
     points[7] = replace(points[7], coherence=0.14)
     params = FviParams(excitation='multisine')
-    res = write_results(tmp_path / 'poor', points, params, None, session)
-    assert res.model is None and 'model' not in res.files
-    assert res.refused.startswith('2 of 20 point(s) below the quality thresholds')
-    assert f'{points[3].f_hz:.4g} Hz (SNR -6.0 dB < 3 dB)' in res.refused
-    assert f'{points[7].f_hz:.4g} Hz (coherence 0.140 < 0.3)' in res.refused
+    res = write_results(tmp_path / 'two_poor', points, params, None, session)
+    assert not res.refused and res.model is not None and 'model' in res.files
     assert [p.f_hz for p, _ in res.failed] == [points[3].f_hz, points[7].f_hz]
     report = res.files['report'].read_text()
-    assert 'Model refused, no model.yaml written' in report
+    assert '2 of 20 point(s) below the quality thresholds left out of the fit' in report
     assert report.count('| SNR -6.0 dB < 3 dB |') == 1
+    good = [p for i, p in enumerate(points) if i not in (3, 7)]
+    alone = write_results(tmp_path / 'good_only', good, params)
+    np.testing.assert_allclose(res.model.tf.den, alone.model.tf.den, rtol=1e-9)
+    # Half of them or more below the thresholds (no rig, a sweep of noise): no model.
+    noisy = [replace(p, std=2.0 * abs(p.g)) if i % 2 else p for i, p in enumerate(points)]
+    res = write_results(tmp_path / 'poor', noisy, params, None, session)
+    assert res.model is None and 'model' not in res.files
+    assert res.refused.startswith('10 of 20 point(s) below the quality thresholds')
+    assert f'{points[3].f_hz:.4g} Hz (SNR -6.0 dB < 3 dB)' in res.refused
+    assert 'Model refused, no model.yaml written' in res.files['report'].read_text()
     # Nothing measured is lost: points, raw series, parameters, plot, report.
     assert {'points', 'params', 'raw', 'bode', 'report'} <= set(res.files)
-    assert read_points_csv(res.files['points']) == points
+    assert read_points_csv(res.files['points']) == noisy
     # Lower thresholds, asked for: the model is written.
     relaxed = from_flat(FviParams, {'excitation': 'multisine', 'fit.min_snr_db': -10.0,
                                     'fit.min_coherence': 0.1})
-    assert write_results(tmp_path / 'relaxed', points, relaxed).model is not None
+    assert write_results(tmp_path / 'relaxed', noisy, relaxed).model is not None
     # The good sweep passes the default thresholds.
     assert not write_results(tmp_path / 'good', session.points, params).refused
 
