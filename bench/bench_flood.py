@@ -179,6 +179,24 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
     node.create_subscription(TimeReference, 'actuator/speed_cmd/source',
                              lambda m: sources.append(stamp_to_ns(m.time_ref)), qos)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, qos)
+    # Each loop node's own output rate, from topics that no flood kind writes to (the probe
+    # would otherwise be flooded too): the estimator's covariance (one per estimate) and the
+    # right driver's displacements (the left one's unless that topic is the one flooded).
+    outputs: dict[str, list[int]] = {'estimates': [], 'lvdt_right': [], 'lvdt_left': []}
+    if which == 'loop':
+        from geometry_msgs.msg import PointStamped
+        from std_msgs.msg import Float64MultiArray
+
+        from his_control.ros.msgs import SENSOR_QOS
+        node.create_subscription(Float64MultiArray, 'roll/estimate/covariance',
+                                 lambda m: outputs['estimates'].append(time.time_ns()), qos)
+        for side in ('left', 'right'):
+            if side == 'left' and kind == 'nan_displacement':
+                continue
+            node.create_subscription(
+                PointStamped, f'lvdt/{side}/displacement',
+                lambda m, side=side: outputs[f'lvdt_{side}'].append(
+                    stamp_to_ns(m.header.stamp)), SENSOR_QOS)
     executor = make_executor('single', ctx)
     executor.add_node(node)
 
@@ -241,9 +259,16 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
         return int(diag.get(status, {}).get(key, 0)) - \
             int(before.get(status, {}).get(key, 0))
     refused = sum(counter(st, k) for st in diag for k in REFUSED_KEYS)
+
+    def rate(name: str) -> float:
+        if which != 'loop' or (name == 'lvdt_left' and kind == 'nan_displacement'):
+            return math.nan
+        return len({s for s in outputs[name] if t0 <= s < t1}) / span_s
     return {'samples_per_s': inside.size / span_s,
             'percent': 100.0 * inside.size / span_s / NOMINAL_HZ,
             'commanded_per_s': commanded / span_s if which == 'loop' else math.nan,
+            'estimates_per_s': rate('estimates'), 'left_per_s': rate('lvdt_left'),
+            'right_per_s': rate('lvdt_right'),
             'max_gap_ms': float(np.max(gaps)), 'overruns': counter('sim_rig: rig', 'overruns'),
             'sent_per_s': sent / seconds, 'refused': refused,
             'graph_cpu': 100.0 * (cpu1[0] - cpu0[0]) / span_s,
@@ -281,16 +306,21 @@ def main() -> None:
           f'{load:.1f} at start), {opts.seconds:g} s floods of up to {opts.rate:g} msg/s, '
           f'nominal {NOMINAL_HZ:g} samples/s, goal 95 %; executor '
           f'{opts.executor or "default"}; flooder nice {opts.nice}\n')
-    print('| flood | sent msg/s | refused | rig samples/s | % of nominal | commanded/s | '
-          'longest gap ms | overruns | CPU % graph | CPU % flooder |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
+    print('| flood | sent msg/s | refused | rig samples/s | % of nominal | left, right '
+          'displacements/s | estimates/s | commanded/s | longest gap ms | overruns | '
+          'CPU % graph | CPU % flooder |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
     with tempfile.TemporaryDirectory(prefix='bench_flood_') as tmp:
         for kind in kinds:
             f = measure(kind, opts.rate, opts.seconds, Path(tmp), opts.graph, opts.executor,
                         opts.nice)
-            cmd = 'n/a' if math.isnan(f['commanded_per_s']) else f'{f["commanded_per_s"]:.1f}'
+
+            def fig(key: str) -> str:
+                return 'n/a' if math.isnan(f[key]) else f'{f[key]:.1f}'
             print(f'| {kind} | {f["sent_per_s"]:.0f} | {f["refused"]} | '
-                  f'{f["samples_per_s"]:.1f} | {f["percent"]:.1f} | {cmd} | '
+                  f'{f["samples_per_s"]:.1f} | {f["percent"]:.1f} | '
+                  f'{fig("left_per_s")}, {fig("right_per_s")} | {fig("estimates_per_s")} | '
+                  f'{fig("commanded_per_s")} | '
                   f'{f["max_gap_ms"]:.1f} | {f["overruns"]} | {f["graph_cpu"]:.0f} | '
                   f'{f["flood_cpu"]:.0f} |', flush=True)
 

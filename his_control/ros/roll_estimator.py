@@ -31,6 +31,7 @@ from his_control.core.estimator import NS, RollEstimate, RollEstimator, RollEsti
 from his_control.core.model_io import load_model
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
+from his_control.ros.intake import PolledSubscription
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog, diag_status,
                                   joint_value, joint_velocity, ns_to_stamp, point_z,
                                   stamp_to_ns)
@@ -67,7 +68,11 @@ class RollEstimatorNode(Node):
                 PointStamped, f'lvdt/{side}/displacement',
                 lambda msg, side=side: self._on_displacement(side, msg), SENSOR_QOS)
         self.create_subscription(JointState, 'actuator/state', self._on_actuator, STATE_QOS)
-        self.create_subscription(JointState, 'actuator/speed_cmd', self._on_command, STATE_QOS)
+        # The motor command, the prediction's input: only the newest counts. Taken before each
+        # measurement and each prediction uses it, so a flood on the command topic (which the
+        # rig reads too) costs a bounded intake instead of the node's whole time.
+        self._inputs = (PolledSubscription(self, JointState, 'actuator/speed_cmd', STATE_QOS,
+                                           self._on_command),)
 
         self._last_stamp_ns: int | None = None     # newest estimate's stamp (measurement time)
         self._last_receipt_ns: int | None = None   # node clock when its measurement came in
@@ -87,7 +92,18 @@ class RollEstimatorNode(Node):
         self.core.set_params(new)
 
     # --- inputs ---------------------------------------------------------------------------
+    def destroy_node(self) -> None:
+        """Release the polled inputs, then the node."""
+        for sub in self._inputs:
+            sub.destroy()
+        super().destroy_node()
+
+    def _take_inputs(self) -> None:
+        for sub in self._inputs:
+            sub.drain()
+
     def _on_displacement(self, side: str, msg: PointStamped) -> None:
+        self._take_inputs()
         try:
             z = point_z(msg, f'lvdt_{side}')
             stamp = stamp_to_ns(msg.header.stamp)
@@ -128,6 +144,7 @@ class RollEstimatorNode(Node):
         return self._last_stamp_ns + self.get_clock().now().nanoseconds - self._last_receipt_ns
 
     def _on_tick(self) -> None:
+        self._take_inputs()
         t_ns = self._stamp_time_now()
         if t_ns is None:
             return

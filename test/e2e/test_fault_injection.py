@@ -618,8 +618,13 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         assert latency <= bound
         assert (t_clear - t_zero) / NS >= 0.3
         assert recovery <= 1.0
-        # It answered the invalid estimates with zeros (counted 'invalid' on /diagnostics).
-        assert answered >= 3, f'{side} {mode}: {answered} invalid estimates answered'
+        # It answered the invalid estimates with zeros (counted 'invalid' on /diagnostics), or,
+        # when it said 'stale' (above: a loaded machine), dropped them as older than
+        # estimate_max_age_s on arrival, and the watchdog held zero (every command was zero).
+        dropped = int(ctrl_after.values['estimates_dropped_stale']) - \
+            int(ctrl_before.values['estimates_dropped_stale'])
+        assert answered >= 3 or (not invalid_said[-1] and dropped >= 3), \
+            f'{side} {mode}: {answered} invalid estimates answered, {dropped} dropped as stale'
         windows.append((side, mode, t_applied, t_zero, t_clear))
     bag = rig.stop_recorder(rec, tmp_path / 'bag')
 
