@@ -64,3 +64,28 @@ class PolledSubscription:
         if not self._destroyed:
             self._destroyed = True
             self._handle.destroy_when_not_in_use()
+
+
+class PolledInputs:
+    """A node's polled subscriptions, drained together before the node uses their values."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self.subscriptions: list[PolledSubscription] = []
+
+    def add(self, msg_type: Any, topic: str, qos: QoSProfile,
+            callback: Callable[[Any], None]) -> PolledSubscription:
+        """A new polled subscription on the node, drained with the others."""
+        sub = PolledSubscription(self._node, msg_type, topic, qos, callback)
+        self.subscriptions.append(sub)
+        return sub
+
+    def drain(self) -> None:
+        """Drain each subscription (at most its depth), in the order they were added."""
+        for sub in self.subscriptions:
+            sub.drain()
+
+    def destroy(self) -> None:
+        """Destroy each subscription (before the node is destroyed)."""
+        for sub in self.subscriptions:
+            sub.destroy()

@@ -31,7 +31,7 @@ from his_control.core.estimator import NS, RollEstimate, RollEstimator, RollEsti
 from his_control.core.model_io import load_model
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
-from his_control.ros.intake import PolledSubscription
+from his_control.ros.intake import PolledInputs
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog, diag_status,
                                   joint_value, joint_velocity, ns_to_stamp, point_z,
                                   stamp_to_ns)
@@ -71,8 +71,8 @@ class RollEstimatorNode(Node):
         # The motor command, the prediction's input: only the newest counts. Taken before each
         # measurement and each prediction uses it, so a flood on the command topic (which the
         # rig reads too) costs a bounded intake instead of the node's whole time.
-        self._inputs = (PolledSubscription(self, JointState, 'actuator/speed_cmd', STATE_QOS,
-                                           self._on_command),)
+        self._inputs = PolledInputs(self)
+        self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_command)
 
         self._last_stamp_ns: int | None = None     # newest estimate's stamp (measurement time)
         self._last_receipt_ns: int | None = None   # node clock when its measurement came in
@@ -94,16 +94,11 @@ class RollEstimatorNode(Node):
     # --- inputs ---------------------------------------------------------------------------
     def destroy_node(self) -> None:
         """Release the polled inputs, then the node."""
-        for sub in self._inputs:
-            sub.destroy()
+        self._inputs.destroy()
         super().destroy_node()
 
-    def _take_inputs(self) -> None:
-        for sub in self._inputs:
-            sub.drain()
-
     def _on_displacement(self, side: str, msg: PointStamped) -> None:
-        self._take_inputs()
+        self._inputs.drain()
         try:
             z = point_z(msg, f'lvdt_{side}')
             stamp = stamp_to_ns(msg.header.stamp)
@@ -144,7 +139,7 @@ class RollEstimatorNode(Node):
         return self._last_stamp_ns + self.get_clock().now().nanoseconds - self._last_receipt_ns
 
     def _on_tick(self) -> None:
-        self._take_inputs()
+        self._inputs.drain()
         t_ns = self._stamp_time_now()
         if t_ns is None:
             return

@@ -26,7 +26,7 @@ from his_control.core.model_io import load_model
 from his_control.core.params import to_flat
 from his_control.core.rig import NS, RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
-from his_control.ros.intake import PolledSubscription
+from his_control.ros.intake import PolledInputs
 from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog,
                                   diag_status, joint_state, joint_velocity, ns_to_stamp,
                                   stamp_to_ns, torque_x)
@@ -73,11 +73,10 @@ class SimRigNode(Node):
                           if p.publish_clock else None)
         # Taken by the physics thread before each step, at most a queue's depth each: only the
         # newest command is in force, and a flood on either topic costs a bounded intake.
-        self._inputs = (
-            PolledSubscription(self, JointState, 'actuator/speed_cmd', STATE_QOS,
-                               self._on_command),
-            PolledSubscription(self, WrenchStamped, 'disturbance/roll_moment', STATE_QOS,
-                               self._on_disturbance))
+        self._inputs = PolledInputs(self)
+        self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_command)
+        self._inputs.add(WrenchStamped, 'disturbance/roll_moment', STATE_QOS,
+                         self._on_disturbance)
         self.create_service(Trigger, '~/drop_test', self._on_drop_test)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
@@ -158,8 +157,7 @@ class SimRigNode(Node):
     def destroy_node(self) -> None:
         """Stop the physics thread, then the node."""
         self.stop()
-        for sub in self._inputs:
-            sub.destroy()
+        self._inputs.destroy()
         super().destroy_node()
 
     # --- parameters -----------------------------------------------------------------------
@@ -177,11 +175,6 @@ class SimRigNode(Node):
     def _receipt_ns(self) -> int | None:
         """The rig's clock at receipt: its own time in sim time, else the node clock."""
         return None if self.pub_clock is not None else self.get_clock().now().nanoseconds
-
-    def _take_inputs(self) -> None:
-        """The commands and moments queued since the last step (physics thread, locked)."""
-        for sub in self._inputs:
-            sub.drain()
 
     def _on_command(self, msg: JointState) -> None:
         try:
@@ -226,14 +219,14 @@ class SimRigNode(Node):
         steps = p.steps_per_publish
         if p.publish_clock:
             for _ in range(self._per_tick):
-                self._take_inputs()
+                self._inputs.drain()      # what came in since the last step (locked)
                 if p.lockstep and not self._lockstep_ready(p):
                     return
                 self.rig.step(steps)
                 self._publish(self.rig.outputs())
                 self._waiting_since = self._wall.now().nanoseconds
             return
-        self._take_inputs()
+        self._inputs.drain()
         behind = (self._wall.now().nanoseconds - self._wall_start) - \
             (self.rig.t_ns - self._sim_start)
         due = int(behind // self._publish_ns)

@@ -10,7 +10,7 @@ pytest.importorskip('rclpy')
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Int64  # noqa: E402
 
-from his_control.ros.intake import PolledSubscription  # noqa: E402
+from his_control.ros.intake import PolledInputs, PolledSubscription  # noqa: E402
 
 from conftest import spin_until  # noqa: E402
 
@@ -66,3 +66,30 @@ def test_it_needs_a_bounded_queue(ros_context: object) -> None:
                                lambda m: None)
     finally:
         node.destroy_node()
+
+
+def test_a_group_drains_and_destroys_each_of_its_inputs(ros_context: object,
+                                                        executor: object) -> None:
+    import rclpy
+    node = rclpy.create_node('intake_group_test', context=ros_context)
+    executor.add_node(node)  # type: ignore[attr-defined]
+    got: list[tuple[str, int]] = []
+    heard: list[tuple[str, int]] = []
+    inputs = PolledInputs(node)
+    pubs = {}
+    for topic in ('a', 'b'):
+        inputs.add(Int64, topic, QOS, lambda m, topic=topic: got.append((topic, m.data)))
+        node.create_subscription(Int64, topic, lambda m, topic=topic: heard.append(
+            (topic, m.data)), DEEP)
+        pubs[topic] = node.create_publisher(Int64, topic, DEEP)
+    assert spin_until(executor, lambda: all(p.get_subscription_count() == 2
+                                            for p in pubs.values()), 30.0)
+    pubs['a'].publish(Int64(data=1))
+    pubs['b'].publish(Int64(data=2))
+    assert spin_until(executor, lambda: len(heard) == 2, 30.0)
+    assert got == []
+    inputs.drain()
+    assert got == [('a', 1), ('b', 2)]                      # in the order they were added
+    inputs.destroy()
+    assert spin_until(executor, lambda: all(p.get_subscription_count() == 1
+                                            for p in pubs.values()), 30.0)
