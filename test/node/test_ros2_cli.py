@@ -51,9 +51,10 @@ class Cli:
                         AMENT_PREFIX_PATH=str(VENV), PYTHONUNBUFFERED='1')
         self.env.pop('PYTHONPATH', None)     # the tools venv has its own packages
 
-    def __call__(self, *args: str) -> subprocess.CompletedProcess[str]:
+    def __call__(self, *args: str,
+                 timeout_s: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
         return subprocess.run([str(VENV / 'bin' / 'ros2'), *args], env=self.env,
-                              capture_output=True, text=True, timeout=CLI_TIMEOUT_S)
+                              capture_output=True, text=True, timeout=timeout_s)
 
     def graph(self, verb: str, *args: str) -> subprocess.CompletedProcess[str]:
         """A verb that discovers the graph: without the daemon, give discovery time.
@@ -212,9 +213,34 @@ def test_set_takes_a_double_array_and_refuses_read_only(running: Cli) -> None:
     assert 'False' in result.stdout, result.stdout
 
 
-def _change_state(cli: Cli, node: str, transition_id: int) -> str:
-    result = cli('service', 'call', f'{node}/change_state', 'lifecycle_msgs/srv/ChangeState',
-                 f'{{transition: {{id: {transition_id}}}}}')
+#: A service call whose answer can be asked for again (a query, or a request that must be
+#: refused anyway) gets this long per try.
+CALL_TRY_S = 30.0
+
+
+def _call_again_if_lost(cli: Cli, *args: str) -> subprocess.CompletedProcess[str]:
+    """``ros2 service call`` for a request that may be repeated, repeated when no answer came.
+
+    Each call is a new process, so the server must first discover the caller's response
+    reader; rmw_fastrtps waits only 100 ms for that and otherwise drops the response ("client
+    will not receive response", ros2/rmw_fastrtps#467), and ``ros2 service call`` then waits
+    for it forever. On a loaded machine discovery takes longer than that (seen: a refused
+    change_state to fvi_sweep answered nothing in 120 s, with one core kept busy).
+    """
+    for _ in range(GRAPH_TRIES - 1):
+        try:
+            return cli('service', 'call', *args, timeout_s=CALL_TRY_S)
+        except subprocess.TimeoutExpired:
+            continue
+    return cli('service', 'call', *args)
+
+
+def _change_state(cli: Cli, node: str, transition_id: int, repeatable: bool = True) -> str:
+    """The change_state answer; ``repeatable`` when the request is one the node must refuse
+    (asked again if the answer was lost); a transition that may take place is asked once."""
+    args = (f'{node}/change_state', 'lifecycle_msgs/srv/ChangeState',
+            f'{{transition: {{id: {transition_id}}}}}')
+    result = _call_again_if_lost(cli, *args) if repeatable else cli('service', 'call', *args)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
 
@@ -222,7 +248,7 @@ def _change_state(cli: Cli, node: str, transition_id: int) -> str:
 def _state(cli: Cli, node: str) -> str:
     """The state's label, from the get_state service (``ros2 lifecycle get`` needs the
     graph discovered first: seconds per call)."""
-    result = cli('service', 'call', f'{node}/get_state', 'lifecycle_msgs/srv/GetState')
+    result = _call_again_if_lost(cli, f'{node}/get_state', 'lifecycle_msgs/srv/GetState')
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout.split("label='")[1].split("'")[0]
 
@@ -241,5 +267,5 @@ def test_invalid_lifecycle_requests_answer_false_and_the_node_lives(running: Cli
     assert 'success=False' in _change_state(running, node, 1)       # configure, active
     assert 'success=False' in _change_state(running, node, 10)      # an intermediate id
     assert _state(running, node) == 'active'
-    assert 'success=True' in _change_state(running, node, 4)        # deactivate
+    assert 'success=True' in _change_state(running, node, 4, repeatable=False)  # deactivate
     assert _state(running, node) == 'inactive'
