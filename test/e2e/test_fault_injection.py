@@ -853,11 +853,15 @@ def _busy_motor(rig: Loop) -> float:
 
 def _motor_stopped(truth: np.ndarray, t_zero: int, speed: float) -> float:
     """The largest |motor speed| from 50 ms (5 speed-loop time constants) after the command
-    went to zero; asserted below 2 % of the speed it had."""
+    went to zero; asserted below 2 % of the speed it had (``speed``, measured before the
+    kill, or its speed when the command went to zero if that was higher: e^-5 of it is left,
+    0.7 %)."""
     after = truth[truth[:, 0] >= t_zero + 5 * RIG['actuator.speed_time_constant_s'] * NS]
     assert after.shape[0] > 10
+    before = truth[truth[:, 0] <= t_zero]
+    had = max(speed, float(abs(before[-1, 2]))) if before.shape[0] else speed
     left = float(np.max(np.abs(after[:, 2])))
-    assert left <= 0.02 * speed, f'the motor still turns at {left:.3f} rad/s'
+    assert left <= 0.02 * had, f'the motor still turns at {left:.3f} rad/s (it had {had:.2f})'
     return left
 
 
