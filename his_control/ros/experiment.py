@@ -128,10 +128,12 @@ class Operator(GraphOperator):
         """The newest rig time heard."""
         return int(self.rec.truth[-1][0]) if self.rec.truth else 0
 
-    def wait_rig_time(self, what: str, t_ns: int, rtf: float) -> None:
-        """Wait until the rig's time passes ``t_ns``."""
-        span = max(0.0, (t_ns - self.rig_time_ns()) / NS)
-        self.wait(what, lambda: self.rig_time_ns() >= t_ns, span / rtf * 4 + 30)
+    def wait_rig_time(self, what: str, t_ns: int) -> None:
+        """Wait until the rig's time passes ``t_ns``, as long as it keeps advancing: in lock
+        step the rig's pace is the loop's round trip, which a slow or loaded machine
+        stretches many times over (seen: under a quarter of real time), so no total is
+        set; a rig whose time stands still for 30 s ends the job."""
+        self.wait(what, lambda: self.rig_time_ns() >= t_ns, 30.0, progress=self.rig_time_ns)
 
 
 def _progress(msg: str) -> None:
@@ -194,7 +196,7 @@ def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: 
             _progress(f'  {label}: sweep running, {op.fvi.get("time_left_s", "?")} s of rig '
                       f'time left, peak roll {op.fvi.get("peak_roll_deg", "?")} deg')
         return state in ('done', 'aborted') and bool(op.fvi.get('output'))
-    op.wait(f'the {label} sweep to finish', finished, 1800.0)
+    op.wait(f'the {label} sweep to finish', finished, 60.0, progress=op.rig_time_ns)
     op.graph.stop_node(proc)
     if op.fvi['state'] != 'done':
         raise StageError(f'{label} sweep aborted: {op.fvi.get("reason") or op.fvi["message"]}')
@@ -205,26 +207,26 @@ def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: 
 
 
 def run_drop(op: Operator, label: str, mode: str, ctrl_mode: str, preset: str,
-             duration_s: float, rtf: float) -> DropTrace:
+             duration_s: float) -> DropTrace:
     """One drop test through the graph; the trace from the drop instant."""
     op.set_params('lqr_controller', {'mode': 'passive', 'design.preset': preset})
     op.set_params('sim_rig', {'drop.mode': mode})
     op.trigger(op.reset)
     t_reset = op.rig_time_ns()
-    op.wait_rig_time('the rig and the estimate to settle after a reset', t_reset + NS, rtf)
+    op.wait_rig_time('the rig and the estimate to settle after a reset', t_reset + NS)
     if mode == 'step' and ctrl_mode == 'active':
         op.set_params('lqr_controller', {'mode': 'active'})
     op.rec.clear()
     msg = op.trigger(op.drop)
     op.wait('the drop instant in sim/truth', lambda: any(r[4] > 0.5 for r in op.rec.truth),
-            30.0)
+            30.0, progress=op.rig_time_ns)
     if mode == 'release' and ctrl_mode == 'active':
         # Engage at the release: held by the crane, an active loop winds its integral up.
         op.set_params('lqr_controller', {'mode': 'active'})
     t0 = next(r[0] for r in op.rec.truth if r[4] > 0.5)
     _progress(f'  {label}: {msg}; recording {duration_s:.0f} s of rig time')
     op.wait_rig_time(f'{duration_s:.0f} s of rig time after the {label} {mode} drop',
-                     int(t0 + duration_s * NS), rtf)
+                     int(t0 + duration_s * NS))
     return _trace(op.rec, label, t0, mode)
 
 
@@ -335,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
                 for label, ctrl_mode, preset in RUNS:
                     n = len(runs) + 1
                     _progress(f'stage 4/6: drop test {n}/{total}: {mode}, {label}')
-                    trace = run_drop(op, label, mode, ctrl_mode, preset, args.duration, rtf)
+                    trace = run_drop(op, label, mode, ctrl_mode, preset, args.duration)
                     runs.append(DropRun(mode, trace))
             if not args.no_fvi:
                 for preset in ('moderate', 'aggressive'):

@@ -35,12 +35,26 @@ class GraphOperator:
         self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
         self.params = {n: AsyncParameterClient(self.node, n) for n in param_nodes}
 
-    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
-        """Spin until ``predicate()``; StageError naming ``what`` after ``timeout_s``."""
+    def wait(self, what: str, predicate: Callable[[], bool], timeout_s: float,
+             progress: Callable[[], object] | None = None) -> None:
+        """Spin until ``predicate()``; StageError naming ``what`` after ``timeout_s``.
+
+        With ``progress``, ``timeout_s`` is a stall limit: the wait goes on as long as the
+        value ``progress()`` returns keeps changing (the rig's time advancing, say), however
+        slowly the machine runs, and fails only when it stands still for ``timeout_s``.
+        """
         deadline = time.monotonic() + timeout_s
+        last = progress() if progress is not None else None
         while not predicate():
+            if progress is not None:
+                now = progress()
+                if now != last:
+                    last = now
+                    deadline = time.monotonic() + timeout_s
             if time.monotonic() > deadline:
-                raise StageError(f'timed out after {timeout_s:.0f} s waiting for {what}')
+                stalled = ' with no progress' if progress is not None else ''
+                raise StageError(f'timed out after {timeout_s:.0f} s{stalled} waiting for '
+                                 f'{what}')
             self.graph.check_alive()
             self.executor.spin_once(timeout_sec=0.02)
 
