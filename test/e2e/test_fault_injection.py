@@ -1,11 +1,18 @@
 """Fault injection on the simulated rig, the whole loop as separate node processes.
 
-One graph for the module: ``sim_rig`` (real time, 200 Hz), ``lvdt_left``, ``lvdt_right``,
+One graph for the module: ``sim_rig`` (200 Hz), ``lvdt_left``, ``lvdt_right``,
 ``roll_estimator`` and ``lqr_controller`` (mode active, autostart), plus an ``mcap_recorder``
-per test recording into the test's ``tmp_path``. A probe node in this process hears what the
-rig does (``sim/truth``: the 'his_motor' effort is the motor speed command the rig applies,
-its velocity the motor speed) and what the nodes say on ``/diagnostics``; each test also reads
-its bag back. The faults:
+per test recording into the test's ``tmp_path``. The rig runs on its own clock (``/clock``,
+every node on sim time) in lock step with the controller, at most ``RTF`` times real time: it
+waits for the command of each sample (``lockstep_timeout_s`` of wall time, then steps on
+without it), so a slow or loaded machine slows the rig's time instead of making samples late,
+stale or skipped, and every figure below is judged in rig time. Real-time behaviour under load
+is what the benchmarks measure (bench/bench_loop.py, bench/soak.py, bench/bench_flood.py).
+
+A probe node in this process hears what the rig does (``sim/truth``: the 'his_motor' effort
+is the motor speed command the rig applies, its velocity the motor speed) and what the nodes
+say on ``/diagnostics``; each test also reads its bag back. Waits end on rig time (a timeout is so many seconds of rig time), or when
+the rig's time stands still for ``STALL_S`` of wall time. The faults:
 
 1. an LVDT reading NaN, infinity, out of stroke, stuck, spiking, or dropping out (sim_rig's
    live ``fault_<side>.mode``);
@@ -30,7 +37,6 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 import pytest
-from conftest import spin_until
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -63,6 +69,16 @@ PERIOD_S = 1.0 / RIG['publish_rate_hz']
 WATCHDOG_PERIOD_S = 0.02
 #: Consecutive rig samples at exactly zero command that count as "the motor stopped".
 HOLD = 20
+#: Wall time sim_rig waits for the command of a sample before it steps on without it (a
+#: killed controller: 10 samples a second). Far above the loop's round trip, even loaded.
+LOCKSTEP_TIMEOUT_S = 0.1
+#: The rig's pace at most (sim seconds per wall second): in lock step it steps on as soon as
+#: the command is in, up to this; slower when the loop's round trip is longer.
+RTF = 3.0
+#: Every node on the rig's clock.
+SIM = {'use_sim_time': True}
+#: Wall time the rig's time may stand still before a wait fails (s).
+STALL_S = 60.0
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 TOPICS_VALUES = ('lvdt/left/displacement', 'lvdt/right/displacement', 'roll/estimate',
                  'roll/measured', 'actuator/speed_cmd')
@@ -80,13 +96,15 @@ def _finite(msg: Any) -> bool:
 
 @dataclass
 class Diag:
-    """One diagnostic status as heard: receipt (monotonic s), level, message, values."""
+    """One diagnostic status as heard: receipt (monotonic s), level, message, values, and its
+    array's stamp (ns, the publisher's clock: rig time; 0 for a bare status)."""
 
     rx: float
     name: str
     level: int
     message: str
     values: dict[str, str]
+    stamp: int = 0
 
 
 @dataclass
@@ -121,6 +139,7 @@ class Probe:
         self.progress: list[Diag] = []
         self._truth_index: list[int] | None = None
         self.truth_rx = 0.0
+        self.heard = 0                  # messages taken in (every callback counts one)
         sub = self.node.create_subscription
         sub(JointState, 'sim/truth', self._on_truth, DEEP)
         sub(JointState, 'actuator/speed_cmd', self._on_cmd, DEEP)
@@ -143,6 +162,7 @@ class Probe:
 
     # --- callbacks ------------------------------------------------------------------------
     def _check(self, topic: str, msg: Any) -> None:
+        self.heard += 1
         if not _finite(msg):
             self.nonfinite.append(topic)
 
@@ -153,6 +173,7 @@ class Probe:
                                  ('his_motor', 'roll', 'roll_actuator', 'lvdt_left',
                                   'lvdt_right')]
         m, r, d, zl, zr = self._truth_index
+        self.heard += 1
         self.truth_rx = time.monotonic()
         self.truth.append((stamp_to_ns(msg.header.stamp), msg.effort[m], msg.velocity[m],
                            msg.position[r], msg.effort[d], msg.position[zl], msg.position[zr]))
@@ -177,7 +198,8 @@ class Probe:
         self.disp[side].append((stamp_to_ns(msg.header.stamp), msg.point.z))
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
-        self.diags.extend(_diag(s) for s in msg.status)
+        self.heard += 1
+        self.diags.extend(_diag(s, stamp_to_ns(msg.header.stamp)) for s in msg.status)
 
     # --- the relay (case 2) ---------------------------------------------------------------
     def start_relay(self) -> Relay:
@@ -236,9 +258,9 @@ class Probe:
         return found[-1] if found else None
 
 
-def _diag(status: DiagnosticStatus) -> Diag:
+def _diag(status: DiagnosticStatus, stamp: int = 0) -> Diag:
     return Diag(time.monotonic(), status.name, int.from_bytes(status.level, 'little'),
-                status.message, {kv.key: kv.value for kv in status.values})
+                status.message, {kv.key: kv.value for kv in status.values}, stamp)
 
 
 def zero_run_start(truth: np.ndarray, t_end_ns: int) -> int | None:
@@ -276,9 +298,50 @@ class Loop:
     def node(self, name: str) -> NodeProcess | None:
         return next((p for p in self.graph.nodes if p.name == name), None)
 
+    # --- time: the rig's ------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """The rig's time as far as heard: the newest sim/truth stamp, after taking in what
+        the probe has queued (a lower bound of the rig's time now; 0 before any sample)."""
+        idle = 0
+        for _ in range(500):
+            heard = self.probe.heard
+            self.executor.spin_once(timeout_sec=0.0)
+            idle = idle + 1 if self.probe.heard == heard else 0
+            if idle >= 3:
+                break
+        return self.probe.truth[-1][0] if self.probe.truth else 0
+
+    def rig_time_after(self) -> int:
+        """An upper bound of the rig's time when this is called: the time sim_rig reports in
+        the second status it publishes after now (the first may have been on its way)."""
+        rx = time.monotonic()
+        self.until('two sim_rig statuses', lambda: len(self.probe.diags_of('sim_rig: rig', rx))
+                   >= 2, 10.0)
+        second = self.probe.diags_of('sim_rig: rig', rx)[1]
+        return (round(float(second.values['sim_time_s']) * 1000) + 1) * MS
+
+    def _spin_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Spin until ``predicate()`` (True), ``timeout_s`` of rig time passed or the rig's
+        time stood still for ``STALL_S`` of wall time (or ``timeout_s``, if longer): False."""
+        start = last = self.now_ns()
+        last_wall = time.monotonic()
+        while not predicate():
+            self.executor.spin_once(timeout_sec=0.01)
+            now = self.probe.truth[-1][0] if self.probe.truth else 0
+            if now != last:
+                last, last_wall = now, time.monotonic()
+                if start == 0:
+                    start = now             # the rig's first sample: its time begins
+            if start and now - start > timeout_s * NS or \
+                    time.monotonic() - last_wall > max(STALL_S, timeout_s):
+                return bool(predicate())
+        return True
+
     def until(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
+        """Wait for ``predicate()``, at most ``timeout_s`` of rig time."""
         self.graph.check_alive()
-        assert spin_until(self.executor, predicate, timeout_s), f'timed out waiting for {what}'
+        assert self._spin_until(predicate, timeout_s), \
+            f'timed out waiting for {what} ({timeout_s} s of rig time)'
         self.graph.check_alive()
 
     def said(self, name: str, since: float, level: int, start: str | tuple[str, ...],
@@ -289,17 +352,23 @@ class Loop:
             return next((d for d in self.probe.diags_of(name, since)
                          if d.level == level and (d.message in accept if accept
                                                   else d.message.startswith(start))), None)
-        spin_until(self.executor, lambda: found() is not None, timeout_s)
+        self._spin_until(lambda: found() is not None, timeout_s)
         self.graph.check_alive()
         d = found()
         heard = [(x.level, x.message) for x in self.probe.diags_of(name, since)]
-        assert d is not None, \
-            f'{name} did not say {accept or start!r} (level {level}) in {timeout_s} s: {heard}'
+        assert d is not None, f'{name} did not say {accept or start!r} (level {level}) in ' \
+            f'{timeout_s} s of rig time: {heard}'
         return d
 
     def spin(self, seconds: float) -> None:
-        spin_until(self.executor, lambda: False, seconds)
-        self.graph.check_alive()
+        """Let ``seconds`` of rig time pass."""
+        self.spin_to(self.now_ns() + int(seconds * NS))
+
+    def spin_to(self, t_ns: int) -> None:
+        """Spin until the rig's time passes ``t_ns``."""
+        heard = lambda: bool(self.probe.truth) and self.probe.truth[-1][0] >= t_ns  # noqa: E731
+        self.until(f'rig time {t_ns / NS:.3f} s', heard, max(0.0, (t_ns - self.now_ns()) / NS)
+                   + 10.0)
 
     def call(self, client: Any, what: str) -> str:
         self.until(f'the {what} service', client.service_is_ready, 20.0)
@@ -322,33 +391,35 @@ class Loop:
         for side in ('left', 'right'):
             self.graph.start('lvdt_driver', name=f'lvdt_{side}',
                              params_files=[config_path('lvdt_driver.yaml')],
-                             params={'side': side},
+                             params={**SIM, 'side': side},
                              remaps={f'lvdt/{side}/raw': f'inject/{side}/raw'} if inject
                              else None)
 
     def start_estimator(self) -> None:
-        self.graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')])
+        self.graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
+                         params=SIM)
 
     def start_controller(self) -> None:
         self.graph.start('lqr_controller', params_files=[config_path('lqr_controller.yaml')],
-                         params={'autostart': True, 'mode': 'active'})
+                         params={**SIM, 'autostart': True, 'mode': 'active'})
 
-    def kill(self, which: str | NodeProcess) -> int:
-        """SIGKILL a node's process group; forget it. The kill time (system clock, ns)."""
+    def kill(self, which: str | NodeProcess) -> tuple[int, int]:
+        """SIGKILL a node's process group; forget it. The rig's time at the kill (ns): a lower
+        and an upper bound."""
         proc = self.node(which) if isinstance(which, str) else which
         assert proc is not None and proc.alive(), f'{which} is not running'
-        t_kill = time.time_ns()
+        t_kill = self.now_ns()
         os.killpg(proc.popen.pid, signal.SIGKILL)
         assert proc.popen.wait(timeout=10) == -signal.SIGKILL
         self.graph.stop_node(proc)
-        return t_kill
+        return t_kill, self.rig_time_after()
 
     def start_recorder(self, folder: Path, topics: tuple[str, ...], present: int = 0,
                        **params: object) -> NodeProcess:
         """An mcap_recorder process on ``topics``; returns once it records all of them (or
         the first ``present``: the others have no publisher yet)."""
         proc = self.graph.start('mcap_recorder', params={
-            'topics': ','.join(topics), 'output': str(folder), 'discovery_period_s': 0.25,
+            **SIM, 'topics': ','.join(topics), 'output': str(folder), 'discovery_period_s': 0.25,
             'record_node_parameters': False, **params})
         since = time.monotonic()
 
@@ -369,14 +440,13 @@ class Loop:
 
     # --- the loop's state -----------------------------------------------------------------
     def running(self) -> bool:
-        """True when the loop drives the motor: a valid estimate heard in the last 0.5 s and
-        a non-zero applied command in the rig's last samples (on a loaded machine the
-        watchdog stops the motor now and then when an estimate comes late)."""
+        """True when the loop drives the motor: the rig heard in the last 2 s (wall), the
+        newest estimate valid and at most 0.5 s older than the rig's newest sample, and a
+        non-zero applied command in the rig's last samples."""
         p = self.probe
-        now = time.monotonic()
         if len(p.truth) < HOLD or not p.estimate or not p.estimate[-1][2]:
             return False
-        if now - p.truth_rx > 0.5 or now - p.estimate[-1][3] > 0.5:
+        if time.monotonic() - p.truth_rx > 2.0 or p.truth[-1][0] - p.estimate[-1][0] > NS // 2:
             return False
         return any(r[1] != 0.0 for r in p.truth[-2 * HOLD:])
 
@@ -387,10 +457,10 @@ class Loop:
         start()
         self.wait_running(f'the loop to run on a new {who}', 60.0)
         print(f'{who} restarted: the loop drives the motor again after '
-              f'{time.monotonic() - t0:.1f} s')
+              f'{time.monotonic() - t0:.1f} s (wall)')
 
     def fresh_status(self, name: str, timeout_s: float = 5.0) -> Diag:
-        """The first status of ``name`` published after now (its counts are current)."""
+        """The first status of ``name`` heard after now (its counts are current)."""
         rx = time.monotonic()
         self.until(f'a status of {name}', lambda: bool(self.probe.diags_of(name, rx)),
                    timeout_s)
@@ -399,16 +469,16 @@ class Loop:
     def wait_running(self, what: str = 'the loop to drive the motor',
                      timeout_s: float = 30.0) -> None:
         self.graph.check_alive()
-        if not spin_until(self.executor, self.running, timeout_s):
+        if not self._spin_until(self.running, timeout_s):
             p, now = self.probe, time.monotonic()
             names = ('sim_rig: rig', 'lvdt_driver: left', 'lvdt_driver: right',
                      'roll_estimator', 'lqr_controller')
             said = {n: (d.level, d.message) for n in names if (d := p.latest(n)) is not None}
             pytest.fail(
-                f'timed out waiting for {what} ({timeout_s} s): {len(p.truth)} rig samples, '
-                f'the last {now - p.truth_rx:.2f} s ago, non-zero commands in the last '
-                f'{2 * HOLD}: {sum(r[1] != 0.0 for r in p.truth[-2 * HOLD:])}; last estimate '
-                f'{"valid" if p.estimate and p.estimate[-1][2] else "invalid"}, '
+                f'timed out waiting for {what} ({timeout_s} s of rig time): {len(p.truth)} rig '
+                f'samples, the last {now - p.truth_rx:.2f} s ago, non-zero commands in the '
+                f'last {2 * HOLD}: {sum(r[1] != 0.0 for r in p.truth[-2 * HOLD:])}; last '
+                f'estimate {"valid" if p.estimate and p.estimate[-1][2] else "invalid"}, '
                 f'{now - p.estimate[-1][3] if p.estimate else math.inf:.2f} s ago; said {said}')
 
 
@@ -427,7 +497,9 @@ def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
             with Graph(claim.domain_id, tmp_path_factory.mktemp('fault_graph_logs'),
                        env=env) as graph:
                 t0 = time.monotonic()
-                graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')])
+                graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')], params={
+                    'publish_clock': True, 'lockstep': True, 'real_time_factor': RTF,
+                    'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S})
                 probe = Probe(ctx, executor)
                 lp = Loop(graph, executor, probe)
                 lp.start_drivers()
@@ -461,7 +533,7 @@ def rig(loop: Loop) -> Iterator[Loop]:
 
 def command_bound(lp: Loop, seconds: float) -> float:
     """The largest |applied command| over the next ``seconds`` with no fault (rad/s)."""
-    t0 = time.time_ns()
+    t0 = lp.now_ns()
     lp.spin(seconds)
     u = lp.probe.truth_array(t0)[:, 1]
     assert u.size > 0.3 * seconds / PERIOD_S and np.any(u != 0.0)
@@ -565,11 +637,11 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         driver = f'lvdt_driver: {side}'
         ctrl_before = rig.fresh_status('lqr_controller')
         assert ctrl_before is not None
-        rx_set, t_set = time.monotonic(), time.time_ns()
+        rx_set, t_set = time.monotonic(), rig.now_ns()
         rig.set_rig(**{f'fault_{side}__mode': mode})
         # The rig has applied the fault once the parameter call returns; samples stamped
         # before then were good (a loaded rig takes its time to answer).
-        t_applied = time.time_ns()
+        t_applied = rig.rig_time_after()
         rig.until(f'{side} {mode}: an invalid estimate', lambda: any(
             not e[2] for e in p.estimate[-50:] if e[3] > rx_set), 10.0)
         said = rig.said(driver, rx_set, ERROR, f'{mode}:')
@@ -581,10 +653,10 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         invalid_said.append(stopped.message == CTRL_INVALID)
         detect = LVDT['stuck_time_s'] if mode == 'stuck' else 0.0
         bound = detect + EST['invalid_timeout_s'] + SLACK_S
-        rig.spin(max(0.3, (t_set - time.time_ns()) / NS + bound + 0.3))
+        rig.spin_to(max(rig.now_ns() + 3 * NS // 10, t_set + int((bound + 0.3) * NS)))
         ctrl_after = rig.fresh_status('lqr_controller')
         answered = int(ctrl_after.values['invalid']) - int(ctrl_before.values['invalid'])
-        rx_clear, t_clear = time.monotonic(), time.time_ns()
+        rx_clear, t_clear = time.monotonic(), rig.now_ns()
         rig.set_rig(**{f'fault_{side}__mode': 'none'})
         rig.wait_running(f'the loop to recover after {side} {mode}', 10.0)
         truth = p.truth_array(t_set)
@@ -668,10 +740,10 @@ def test_lvdt_spikes_are_rejected_and_never_drive_the_motor(rig: Loop, tmp_path:
     driver = 'lvdt_driver: right'
     before, ctrl_before = p.latest(driver), rig.fresh_status('lqr_controller')
     assert before is not None and ctrl_before is not None
-    rx_set, t_set = time.monotonic(), time.time_ns()
+    rx_set, t_set = time.monotonic(), rig.now_ns()
     rig.set_rig(fault_right__mode='spike')
     rig.spin(4.0)
-    t_clear = time.time_ns()
+    t_clear = rig.now_ns()
     rig.set_rig(fault_right__mode='none')
     rig.spin(1.2)
     rig.wait_running()
@@ -762,7 +834,7 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
         pairs = [m for m in p.measured if t_b <= m <= t_b_end]
         unmatched = int(during.values['unmatched_dropped']) - \
             int(before.values['unmatched_dropped'])
-        span_samples = (during.rx - rx_b) / PERIOD_S
+        span_samples = (during.stamp - t_b) / NS / PERIOD_S
         print(f'skew {3 * tol_ns / MS:g} ms (pair_tolerance_s {tol_ns / MS:g} ms): 0 pairs, '
               f'{unmatched} samples dropped unmatched, motor command 0 after {latency:.3f} s; '
               f'skew {small / 1e6:g} ms: {len(paired)} pairs, all at the mean stamp')
@@ -775,10 +847,10 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
         left = 'lvdt_driver: left'
         before_drv, before_est = p.latest(left), p.latest('roll_estimator')
         ctrl_before = rig.fresh_status('lqr_controller')
-        rx_c, t_c = time.monotonic(), time.time_ns()
+        rx_c, t_c = time.monotonic(), rig.now_ns()
         relay.reorder_every['left'] = 10
         rig.spin(2.5)
-        t_c_end = time.time_ns()
+        t_c_end = rig.now_ns()
         reordered = relay.reordered['left']
         relay.reorder_every['left'] = 0
         rig.spin(1.2)
@@ -872,12 +944,14 @@ def test_estimator_killed_the_controller_watchdog_stops_the_motor(
     rec = rig.start_recorder(tmp_path / 'bag', topics)
     speed = _busy_motor(rig)
     rx_kill = time.monotonic()
-    t_kill = rig.kill('roll_estimator')
+    t_kill, t_killed = rig.kill('roll_estimator')
     rig.until('the motor command zero after the kill',
               lambda: zero_from(p.truth_array(t_kill), t_kill) is not None, 10.0)
     rig.said('lqr_controller', rx_kill, ERROR, CTRL_STALE)
-    rig.spin(1.2)
-    t_end = time.time_ns()
+    # (with no estimate, commands come at the watchdog's 50 Hz: the rig waits
+    # lockstep_timeout_s for the other samples, about 0.3 s of wall time each 20 ms)
+    rig.spin(0.5)
+    t_end = rig.now_ns()
     truth = p.truth_array(t_kill)
     t_zero = zero_run_start(truth, t_end)
     assert t_zero is not None, 'the rig applied a command after the estimator died'
@@ -899,7 +973,7 @@ def test_estimator_killed_the_controller_watchdog_stops_the_motor(
     assert latency <= bound
     bag = rig.stop_recorder(rec, tmp_path / 'bag')
     assert not [s for s, _ in bag_rows(bag, '/roll/estimate', lambda m: m.position[0])
-                if s > t_kill]
+                if s > t_killed]
     recorded = [u for s, u in bag_rows(bag, '/actuator/speed_cmd',
                                        _joint('his_motor', 'velocity')) if s >= t_zero]
     assert len(recorded) >= 0.5 * len(zeros) and all(u == 0.0 for u in recorded)
@@ -918,12 +992,13 @@ def test_controller_killed_the_rig_command_timeout_stops_the_motor(
     rec = rig.start_recorder(tmp_path / 'bag', topics)
     speed = _busy_motor(rig)
     rx_kill = time.monotonic()
-    t_kill = rig.kill('lqr_controller')
+    t_kill, t_killed = rig.kill('lqr_controller')
     rig.until('the motor command zero after the kill',
               lambda: zero_from(p.truth_array(t_kill), t_kill) is not None, 10.0)
     rig.said('sim_rig: rig', rx_kill, WARN, RIG_TIMEOUT)
-    rig.spin(0.5)
-    t_end = time.time_ns()
+    # (no command at all: the rig waits lockstep_timeout_s for each sample)
+    rig.spin(0.2)
+    t_end = rig.now_ns()
     truth = p.truth_array(t_kill - 100 * MS)
     t_zero = zero_run_start(truth, t_end)
     assert t_zero is not None and t_zero > t_kill
@@ -934,7 +1009,7 @@ def test_controller_killed_the_rig_command_timeout_stops_the_motor(
     in_force = before[-1, 1]
     assert in_force != 0.0
     last_cmd = max(s for s, u, _ in p.cmds if u == in_force)
-    assert last_cmd <= t_kill
+    assert last_cmd <= t_killed
     held = (t_zero - last_cmd) / NS
     # The rig held the last command until it was command_timeout_s old, then applied zero.
     changed = np.flatnonzero(before[:, 1] != in_force)
@@ -950,7 +1025,7 @@ def test_controller_killed_the_rig_command_timeout_stops_the_motor(
     assert rig.probe.latest('sim_rig: rig').values['command_timed_out'] == 'True'
     bag = rig.stop_recorder(rec, tmp_path / 'bag')
     recorded = bag_rows(bag, '/actuator/speed_cmd', _joint('his_motor', 'velocity'))
-    assert recorded and max(s for s, _ in recorded) <= t_kill
+    assert recorded and max(s for s, _ in recorded) <= t_killed
     applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
     after = [u for s, u in applied if s >= t_zero]
     assert len(after) > 10 and all(u == 0.0 for u in after)
@@ -971,9 +1046,9 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     limit_deg, ramp_s, amplitude = 0.5, 0.5, 10.0
     topics = ('sim/truth', '/diagnostics', 'disturbance/roll_moment', 'fvi/progress')
     rec = rig.start_recorder(tmp_path / 'bag', topics, present=2)
-    rx0, t0 = time.monotonic(), time.time_ns()
+    rx0, t0 = time.monotonic(), rig.now_ns()
     proc = rig.graph.start('fvi_sweep', params_files=[config_path('fvi_sweep.yaml')], params={
-        'autostart': True, 'excitation': 'stepped', 'count': 1, 'f_min_hz': 2.1,
+        **SIM, 'autostart': True, 'excitation': 'stepped', 'count': 1, 'f_min_hz': 2.1,
         'f_max_hz': 2.1, 'amplitude_nm': amplitude, 'roll_limit_deg': limit_deg,
         'abort_ramp_s': ramp_s, 'ramp_max_s': 1.0, 'settle_min_s': 2.0,
         'measure_min_s': 1.0, 'input_source': 'commanded', 'roll_timeout_s': 2.0,
@@ -1068,7 +1143,7 @@ def test_recorder_killed_leaves_a_readable_contiguous_prefix(rig: Loop, tmp_path
               '/diagnostics')
     rec = rig.start_recorder(tmp_path / 'bag', topics, chunk_interval_s=chunk_s)
     rig.spin(2.0)
-    t_kill = rig.kill(rec)
+    t_kill, _ = rig.kill(rec)
     rig.spin(0.3)
     rig.wait_running()            # the loop does not care
     bag = read_bag(tmp_path / 'bag')
