@@ -29,8 +29,39 @@ no drop seen or no active command FAILs (the loop was not closed). ``--quick`` u
 windows and does not judge the timing drift or the overruns (printed as notes): on a shared
 machine 5 s windows measure the neighbours' load more than the loop.
 
-    .venv/bin/python bench/soak.py --quick          # ~25 s of loop, thresholds for it
-    .venv/bin/python bench/soak.py --minutes 10     # the soak
+Two clocks. By default the rig runs in real time, as on the hardware, and the soak is a
+benchmark of real-time behaviour: a rig that falls behind skips samples (overruns), and a
+recorder that falls behind by more than its queues (1000 messages a topic, 5 s at 200 Hz)
+loses messages. With ``--sim-time`` the rig runs on its own clock (``publish_clock``,
+real-time factor 1) in lock step with the controller (it steps only when the command for its
+last sample is in, or after ``lockstep_timeout_s`` = 2 s of wall time, counted as a miss),
+every other node on ``use_sim_time`` and the single-threaded executor (as ``his_experiment``
+runs the loop in sim time). There the rig never overruns: on a slow or loaded machine its
+time just runs slower than the wall clock. Every duration then is rig time: the run's length,
+the drop period, the RSS sampling and warm-up, the timing windows; the run waits on rig-time
+progress and FAILs only if rig time (nearly) stands still, less than 1 s of it in
+``--stall-s`` (60) s of wall time, never on the total wall time it took. The message counts
+need no change: they compare each publisher's own counters with the bag, windowed by DDS
+source timestamps (wall time in both modes), and the rig's samples by their stamps (rig time
+in both). The estimate age and command interval are differences of two stamps, both rig time
+in sim time: consistent, but in lock step no latency (the age is 0 when each command came
+before the next step); the loop's wall-clock latency is not measured in sim time
+(``bench_loop.py`` does). ``test/e2e/test_soak.py`` runs ``--quick --sim-time``.
+
+The recorder is not in the lock step: the rig waits for the controller, not for it. It keeps
+up when the machine slows down because the loop slows down with it, not by construction.
+Printed: its lag behind the rig (its clock at receipt less the sample stamp; rig time in sim
+time). A recorder that takes messages late (its Python thread behind) has 1000 of each topic
+queued before it loses one; a recorder process not scheduled at all (its DDS threads too)
+loses the reliable topics once their publishers' 100 samples of history are gone (0.5 s of
+rig time) and the best-effort LVDT topics (``lvdt/*/raw``, ``lvdt/*/displacement``) sooner
+(SIGSTOP of the recorder in sim time: 1.5 s of wall time, 0.4 s of rig time, lost 40 samples
+of each best-effort topic and none of the reliable ones; 3 s lost about 190 and 92). Every
+such loss FAILs.
+
+    .venv/bin/python bench/soak.py --quick              # ~25 s of loop, thresholds for it
+    .venv/bin/python bench/soak.py --quick --sim-time   # 25 s of rig time, lock step
+    .venv/bin/python bench/soak.py --minutes 10         # the soak
 """
 from __future__ import annotations
 
@@ -68,6 +99,8 @@ NODES = tuple(STATUS)
 #: controller command statuses: one published command each (the rest are flags)
 COMMAND_STATUSES = ('active', 'passive', 'invalid', 'stale', 'no_actuator')
 PASSIVE_PEAK_DEG = 4.56            # drop.target_peak_deg in config/sim_rig.yaml
+#: --sim-time: wall seconds the lock-stepped rig waits for a command before it steps on
+LOCKSTEP_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -363,6 +396,7 @@ class TopicArrays:
     stamp: np.ndarray
     publish: np.ndarray
     seq: np.ndarray
+    log: np.ndarray          # the recorder's clock at receipt (rig time in sim time)
 
     @staticmethod
     def of(messages: list[Any], stamped: bool = True) -> TopicArrays:
@@ -370,7 +404,8 @@ class TopicArrays:
             np.array([header_stamp_ns(m.data) for m in messages] if stamped else
                      [0] * len(messages), dtype=np.int64),
             np.array([m.publish_time_ns for m in messages], dtype=np.int64),
-            np.array([m.sequence for m in messages], dtype=np.int64))
+            np.array([m.sequence for m in messages], dtype=np.int64),
+            np.array([m.log_time_ns for m in messages], dtype=np.int64))
 
 
 def read_diagnostics(bag_path: Path) -> tuple[dict[str, list[dict[str, Any]]], Any]:
@@ -408,9 +443,16 @@ def _int_fields(d: dict[str, Any], keys: Sequence[str]) -> dict[str, Any]:
 
 
 def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
-                rate_hz: float) -> tuple[list[TopicCount], list[str], list[TimingWindow],
-                                         list[float], dict[str, Any]]:
-    """Counts, problems, timing windows, drop peaks and loop figures from the bag."""
+                rate_hz: float, rig_span_ns: tuple[int, int] | None = None
+                ) -> tuple[list[TopicCount], list[str], list[TimingWindow], list[float],
+                           dict[str, Any]]:
+    """Counts, problems, timing windows, drop peaks and loop figures from the bag.
+
+    ``t0_ns``, ``t1_ns``: the run, wall time (the diagnostics are picked by their DDS source
+    timestamps, wall time in both modes). ``rig_span_ns``: the run in rig time, sim time only;
+    then the timing windows are cut in rig time (the command stamps are rig time) and the
+    overruns looked up by the rig diagnostics' stamps (rig time) instead of publish times.
+    """
     from his_control.recording.bag_reader import read_bag
     problems: list[str] = []
     info: dict[str, Any] = {}
@@ -450,10 +492,20 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
             d['published'] = d['samples_published']
         bag = read_bag(bag_path, topics=RIG_TOPICS)
         info['messages_read'] += len(bag.messages)
+        lags = []
         for topic in RIG_TOPICS:
             arrays = TopicArrays.of(bag.on(topic))
             counts.append(count_rig_topic(topic, arrays.stamp, arrays.seq, ra, rb, period_ns))
             counts[-1].bag_seq_gaps = seq_gaps(arrays.seq)
+            sel = (arrays.stamp > ra['stamp']) & (arrays.stamp <= rb['stamp'])
+            lags.append(arrays.log[sel] - arrays.stamp[sel])
+        # How far the recorder was behind the rig: its clock at receipt less the sample's
+        # stamp (wall ms in real time, rig ms in sim time); its queues are 1000 deep (5 s of
+        # samples at 200 Hz), the reliable publishers' histories 100 (0.5 s).
+        lag = np.concatenate(lags) / 1e6 if lags else np.zeros(0)
+        if lag.size:
+            info['recorder_lag_ms'] = (float(np.median(lag)), float(np.percentile(lag, 99)),
+                                       float(lag.max()))
             if topic == 'sim/truth':
                 sel = (arrays.stamp > ra['stamp']) & (arrays.stamp <= rb['stamp'])
                 truth_stamps = np.sort(arrays.stamp[sel])
@@ -464,9 +516,13 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
         info['rig'] = {'real_time_factor': rb.get('real_time_factor', 'n/a'),
                        'overruns': rb['overruns'], 'samples_published': rb['published'],
                        'lockstep_misses': rb.get('lockstep_misses', 'n/a'),
+                       'lockstep_misses_in_run': (
+                           int(rb['lockstep_misses']) - int(ra['lockstep_misses'])
+                           if 'lockstep_misses' in ra and 'lockstep_misses' in rb else 'n/a'),
                        'commands_rejected': rb.get('commands_rejected', 'n/a'),
                        'command_timed_out': rb.get('command_timed_out', 'n/a')}
-        info['overruns'] = [(d['publish'], int(d['overruns'])) for d in diags['sim_rig']]
+        when = 'publish' if rig_span_ns is None else 'stamp'
+        info['overruns'] = [(d[when], int(d['overruns'])) for d in diags['sim_rig']]
         del bag
 
     bag = read_bag(bag_path, topics=[*DISPLACEMENT.values(), *ESTIMATOR_TOPICS, COMMAND])
@@ -549,17 +605,21 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
     rec = windows['mcap_recorder']
     if rec is not None:
         info['recorder_last'] = diags['mcap_recorder'][-1]
-    timing = timing_windows(cmd.stamp, cmd.publish, estimate.stamp, estimate.publish, t0_ns,
-                            t1_ns, window_s, info.get('overruns', []), rate_hz)
+        info['recorder_window'] = rec
+    w0, w1 = (t0_ns, t1_ns) if rig_span_ns is None else rig_span_ns
+    timing = timing_windows(cmd.stamp, cmd.publish, estimate.stamp, estimate.publish, w0, w1,
+                            window_s, info.get('overruns', []), rate_hz)
     return counts, problems, timing, peaks, info
 
 
 # --- running the graph ------------------------------------------------------------------------
 
 class Probe:
-    """The script's node: the rig's services and the latest /diagnostics of every node."""
+    """The script's node: the rig's services, the latest /diagnostics of every node, the
+    recorder's ``messages_written`` of each of its diagnostics and, in sim time, the rig's
+    clock (``/clock``, best effort: only its newest value matters)."""
 
-    def __init__(self, ctx: Any) -> None:
+    def __init__(self, ctx: Any, sim_time: bool = False) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
@@ -572,9 +632,16 @@ class Probe:
         self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
         self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
         self.latest: dict[str, dict[str, str]] = {}
+        self.recorder_written: list[int] = []
         self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
                                       QoSProfile(depth=100,
                                                  reliability=ReliabilityPolicy.RELIABLE))
+        self.rig_ns: int | None = None          # the newest /clock heard (sim time only)
+        if sim_time:
+            from rosgraph_msgs.msg import Clock
+            self.node.create_subscription(Clock, '/clock', self._on_clock,
+                                          QoSProfile(depth=1,
+                                                     reliability=ReliabilityPolicy.BEST_EFFORT))
         self.pending: list[tuple[str, Any]] = []
         self.answers: list[str] = []
 
@@ -582,6 +649,14 @@ class Probe:
         for st in msg.status:
             self.latest[st.name] = {kv.key: kv.value for kv in st.values}
             self.latest[st.name]['message'] = st.message
+            if st.name == STATUS['mcap_recorder'] and \
+                    'messages_written' in self.latest[st.name]:
+                self.recorder_written.append(int(self.latest[st.name]['messages_written']))
+
+    def _on_clock(self, msg: Any) -> None:
+        t = int(msg.clock.sec) * NS + int(msg.clock.nanosec)
+        if self.rig_ns is None or t > self.rig_ns:
+            self.rig_ns = t
 
     def value(self, node: str, key: str) -> str | None:
         return self.latest.get(STATUS[node], {}).get(key)
@@ -611,29 +686,118 @@ class Probe:
         self.executor.shutdown()
 
 
-def start_loop(graph: Any, bag: Path) -> dict[str, Any]:
-    """The loop's five nodes and the recorder, as separate processes."""
+class RunClock:
+    """The run's time line, seconds since :meth:`start`: the wall clock (real time) or the
+    rig's clock (sim time, the newest ``/clock`` the probe heard).
+
+    In sim time :meth:`check` raises when rig time stands still: less than ``progress_s`` of
+    rig time in ``stall_s`` of wall time. A lock-stepped rig whose commands do not come
+    steps once per ``lockstep_timeout_s`` (2 s: 2.5 ms of rig time a second), so a loop that
+    stopped answering is caught as well as a rig that stopped; a merely slow machine (the
+    rig at a tenth of real time: 6 s of rig time a minute) is not.
+    """
+
+    def __init__(self, probe: Probe, sim_time: bool, stall_s: float,
+                 progress_s: float = 1.0) -> None:
+        self.probe, self.sim_time = probe, sim_time
+        self.stall_s, self.progress_ns = stall_s, int(progress_s * NS)
+        self.wall0 = 0.0
+        self.rig0_ns = 0
+        self._mark = (0, 0.0)                 # (rig ns, wall s) of the last progress
+
+    def start(self) -> None:
+        self.wall0 = time.monotonic()
+        if self.sim_time:
+            if self.probe.rig_ns is None:
+                raise RuntimeError('no /clock heard from sim_rig')
+            self.rig0_ns = self.probe.rig_ns
+            self._mark = (self.rig0_ns, self.wall0)
+
+    def rig_ns(self) -> int:
+        """The newest rig time heard (sim time only)."""
+        return self.probe.rig_ns if self.probe.rig_ns is not None else self.rig0_ns
+
+    def now(self) -> float:
+        """Seconds of the run: wall or rig."""
+        if not self.sim_time:
+            return time.monotonic() - self.wall0
+        return (self.rig_ns() - self.rig0_ns) / NS
+
+    def check(self) -> None:
+        """Sim time: RuntimeError if rig time has stood still for ``stall_s`` of wall time."""
+        if not self.sim_time:
+            return
+        wall, rig = time.monotonic(), self.rig_ns()
+        if rig - self._mark[0] >= self.progress_ns:
+            self._mark = (rig, wall)
+        elif wall - self._mark[1] > self.stall_s:
+            raise RuntimeError(
+                f'rig time stood still: {(rig - self._mark[0]) / 1e6:.1f} ms of rig time in '
+                f'{wall - self._mark[1]:.0f} s of wall time, at {self.now():.2f} s of the run '
+                f'(rig lockstep_misses {self.probe.value("sim_rig", "lockstep_misses")})')
+
+
+def rig_params(sim_time: bool) -> dict[str, object]:
+    """sim_rig's parameters besides its config file: sim time in lock step, or none."""
+    if not sim_time:
+        return {}
+    return {'publish_clock': True, 'lockstep': True, 'real_time_factor': 1.0,
+            'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S, 'executor': 'single'}
+
+
+def node_params(sim_time: bool) -> dict[str, object]:
+    """The other nodes' parameters besides their own: sim time on the single-threaded
+    executor (as his_experiment: on the events executor its lock-stepped loop outran the
+    single-threaded sweep's intake; here the recorder's), or none."""
+    return {'use_sim_time': True, 'executor': 'single'} if sim_time else {}
+
+
+def start_loop(graph: Any, bag: Path, sim_time: bool = False) -> dict[str, Any]:
+    """The loop's five nodes and (real time) the recorder, as separate processes.
+
+    In sim time the recorder is started later (:func:`start_recorder`), once the loop runs:
+    before the first ``/clock`` it has no time to log a message with and drops it
+    (``dropped_before_clock``), and until its commands come the lock-stepped rig steps (and
+    publishes ``/clock``) only once every ``lockstep_timeout_s``.
+    """
     from his_control.resources import config_path
+    common = node_params(sim_time)
     procs = {}
-    procs['sim_rig'] = graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')])
+    procs['sim_rig'] = graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
+                                   params=rig_params(sim_time))
     for side in ('left', 'right'):
         procs[f'lvdt_{side}'] = graph.start(
             'lvdt_driver', name=f'lvdt_{side}', params_files=[config_path('lvdt_driver.yaml')],
-            params={'side': side})
+            params={**common, 'side': side})
     procs['roll_estimator'] = graph.start('roll_estimator',
-                                          params_files=[config_path('roll_estimator.yaml')])
+                                          params_files=[config_path('roll_estimator.yaml')],
+                                          params=common)
     procs['lqr_controller'] = graph.start(
         'lqr_controller', params_files=[config_path('lqr_controller.yaml')],
-        params={'autostart': True, 'mode': 'active', 'design.preset': 'moderate'})
-    procs['mcap_recorder'] = graph.start('mcap_recorder', params={
-        'topics': ','.join(LOOP_TOPICS), 'output': str(bag),
-        'description': 'bench/soak.py: the closed loop at its default rate'})
+        params={**common, 'autostart': True, 'mode': 'active', 'design.preset': 'moderate'})
+    if not sim_time:
+        procs['mcap_recorder'] = start_recorder(graph, bag, sim_time)
     return procs
 
 
-def wait_ready(probe: Probe, graph: Any, timeout_s: float) -> None:
-    """Until the rig answers, the estimate tracks, the controller is active, all recorded."""
+def start_recorder(graph: Any, bag: Path, sim_time: bool) -> Any:
+    """The recorder on every topic of the loop."""
+    clock = 'sim time, lock step' if sim_time else 'real time'
+    return graph.start('mcap_recorder', params={
+        **({'use_sim_time': True} if sim_time else {}),
+        'topics': ','.join(LOOP_TOPICS), 'output': str(bag),
+        'description': f'bench/soak.py: the closed loop at its default rate ({clock})'})
+
+
+def wait_ready(probe: Probe, graph: Any, timeout_s: float, recorder: bool = True,
+               per_stage: bool = False) -> None:
+    """Until the rig answers, the estimate tracks, the controller is active, all recorded.
+
+    ``recorder`` False: the loop only. ``per_stage``: ``timeout_s`` runs afresh whenever
+    the condition waited for changes (a slow start-up that progresses does not FAIL).
+    """
     deadline = time.monotonic() + timeout_s
+    waiting = ''
 
     def ready() -> tuple[bool, str]:
         if not (probe.drop.service_is_ready() and probe.reset.service_is_ready()):
@@ -643,17 +807,40 @@ def wait_ready(probe: Probe, graph: Any, timeout_s: float) -> None:
         if probe.value('lqr_controller', 'lifecycle_active') != 'True' or \
                 probe.value('lqr_controller', 'mode') != 'active':
             return False, 'lqr_controller active'
-        if probe.value('mcap_recorder', 'topics') != str(len(LOOP_TOPICS)):
+        if recorder and probe.value('mcap_recorder', 'topics') != str(len(LOOP_TOPICS)):
             return False, f'mcap_recorder subscribed to all {len(LOOP_TOPICS)} topics'
         return True, ''
     while True:
         ok, what = ready()
         if ok:
             return
+        if per_stage and what != waiting:
+            waiting, deadline = what, time.monotonic() + timeout_s
         if time.monotonic() > deadline:
             raise RuntimeError(f'timed out after {timeout_s:.0f} s waiting for {what}')
         graph.check_alive()
         probe.spin(0.1)
+
+
+def drain_recorder(probe: Probe, graph: Any, quiet_s: float = 30.0) -> None:
+    """With the loop stopped: until the recorder has written what it has received.
+
+    Two of its diagnostics (once a second) in a row with no more written between them than
+    its own diagnostics; a recorder still behind at the stop would otherwise lose what it
+    had not taken yet when it is stopped, and the soak would count that as lost. Gives up
+    (the counts will show it) when no diagnostics of it come for ``quiet_s``.
+    """
+    probe.spin(1.0)
+    start = len(probe.recorder_written)
+    seen, last_heard = start, time.monotonic()
+    while time.monotonic() - last_heard < quiet_s:
+        probe.spin(0.1)
+        w = probe.recorder_written
+        if len(w) > seen:
+            seen, last_heard = len(w), time.monotonic()
+            if len(w) >= start + 2 and w[-1] - w[-2] <= 2:
+                return
+        graph.check_alive()
 
 
 def run(args: argparse.Namespace, work: Path) -> Figures:
@@ -669,29 +856,39 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
     rclpy.init(context=ctx, domain_id=claim.domain_id)
     probe = None
     rss: dict[str, list[tuple[float, float]]] = {n: [] for n in NODES}
+    sim = bool(args.sim_time)
+    rig_span: tuple[int, int] | None = None
     try:
         with Graph(claim.domain_id, work / 'logs') as graph:
-            procs = start_loop(graph, bag_path)
-            probe = Probe(ctx)
-            wait_ready(probe, graph, 90.0)
+            procs = start_loop(graph, bag_path, sim)
+            probe = Probe(ctx, sim)
+            if sim:
+                # Start-up is no capacity test: each stage may take its time on a loaded
+                # machine, as long as the next one is reached within the timeout.
+                wait_ready(probe, graph, 180.0, recorder=False, per_stage=True)
+                procs['mcap_recorder'] = start_recorder(graph, bag_path, sim)
+                wait_ready(probe, graph, 180.0, per_stage=True)
+            else:
+                wait_ready(probe, graph, 90.0)
             probe.spin(1.0)                     # the recorder's late matches settle
             pids = {n: p.popen.pid for n, p in procs.items()}
             cpu0 = {n: cpu_seconds(pid) for n, pid in pids.items()}
             t0_ns = time.time_ns()
-            start = time.monotonic()
+            clock = RunClock(probe, sim, args.stall_s)
+            clock.start()
             duration = args.seconds
-            next_sample = start
-            next_drop, resetting = start + 2.0, False
+            next_sample = 0.0
+            next_drop, resetting = 2.0, False
             drops = 0
             while True:
-                now = time.monotonic()
-                if now >= start + duration:
+                now = clock.now()
+                if now >= duration:
                     break
                 if now >= next_sample:
                     for n, pid in pids.items():
-                        rss[n].append((now - start, rss_bytes(pid) / 1024))
+                        rss[n].append((now, rss_bytes(pid) / 1024))
                     next_sample += args.sample_s
-                if now >= next_drop and now < start + duration - 1.0:
+                if now >= next_drop and now < duration - 1.0:
                     if resetting:
                         probe.call('sim_rig/reset', probe.reset)
                     else:
@@ -700,18 +897,23 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
                     resetting = not resetting
                     next_drop += args.drop_period / 2
                 graph.check_alive()
-                probe.spin(min(0.05, max(0.0, min(next_sample, next_drop) - time.monotonic())))
+                clock.check()
+                probe.spin(min(0.05, max(0.0, min(next_sample, next_drop) - clock.now())))
             t1_ns = time.time_ns()
+            if sim:
+                rig_span = (clock.rig0_ns, clock.rig_ns())
+            end = clock.now()
             for n, pid in pids.items():
-                rss[n].append((time.monotonic() - start, rss_bytes(pid) / 1024))
+                rss[n].append((end, rss_bytes(pid) / 1024))
             cpu = {n: cpu_seconds(pid) - cpu0[n] for n, pid in pids.items()}
-            elapsed = time.monotonic() - start
+            elapsed = time.monotonic() - clock.wall0
+            run_s = end if sim else elapsed
             probe.spin(0.3)
             # The loop first, then the recorder: everything sent reaches the bag first.
             for n in ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
                       'lqr_controller'):
                 graph.stop_node(procs[n])
-            time.sleep(1.0)
+            drain_recorder(probe, graph)
             graph.stop_node(procs['mcap_recorder'])
             rec_log = procs['mcap_recorder'].log_path.read_text(errors='replace')
     finally:
@@ -721,7 +923,7 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
         claim.release()
 
     counts, problems, timing, peaks, info = analyse_bag(bag_path, t0_ns, t1_ns,
-                                                        args.window_s, args.rate_hz)
+                                                        args.window_s, args.rate_hz, rig_span)
     closed = re.findall(r'closed .*: (\d+) messages on (\d+) topics, (\d+) lost$', rec_log,
                         re.MULTILINE)
     recorder: dict[str, int] = {}
@@ -735,8 +937,20 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
             problems.append(f'the recorder wrote {written} messages, the bag reads '
                             f'{info.get("messages_read")}')
     last = info.get('recorder_last', {})
-    for key in ('lost_sequence_gaps', 'write_errors', 'dropped_before_clock'):
+    for key in ('lost_sequence_gaps', 'write_errors'):
         recorder[key] = int(last.get(key, 0))
+    # Messages that came before the recorder's first /clock (sim time: it has no time to log
+    # them with; real time: always 0). Its clock never goes back to 0 once set, so they are
+    # all from the start-up, before the run and outside every count; judged in the run (the
+    # recorder's diagnostics at its start and end), the start-up's printed beside it.
+    rec_window = info.get('recorder_window')
+    before_clock = int(last.get('dropped_before_clock', 0))
+    if rec_window is not None:
+        recorder['dropped_before_clock'] = before_clock - int(
+            rec_window[0].get('dropped_before_clock', 0))
+    else:
+        recorder['dropped_before_clock'] = before_clock
+    info['recorder_dropped_before_clock_total'] = before_clock
     info['recorder_lost_by_topic'] = last.get('lost_by_topic', 'n/a')
     skipped = last.get('skipped_topics', 'none')
     if skipped != 'none':
@@ -746,10 +960,11 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
         problems.append(f'topics not in the bag: {", ".join(missing)}')
     info['bag_mb'] = sum(f.stat().st_size for f in bag_path.iterdir()) / 1e6
     info['elapsed_s'] = elapsed
+    info['run_s'] = run_s
     info['drops'] = drops
     info['rss_trace'] = {}
     for n, samples in rss.items():
-        marks = np.arange(0.0, elapsed + 1e-9, args.window_s)
+        marks = np.arange(0.0, run_s + 1e-9, args.window_s)
         info['rss_trace'][n] = [next((kb for t, kb in samples if t >= m), samples[-1][1])
                                 for m in marks] + [samples[-1][1]]
     memory = {}
@@ -768,12 +983,24 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
 def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
     """Print the tables and the verdict; the reasons to FAIL."""
     info = fig.info
+    sim = bool(getattr(args, 'sim_time', False))
     mode = ' (--quick: a short run, thresholds adapted)' if args.quick else ''
-    print(f'soak{mode}: sim_rig real time {args.rate_hz:g} Hz, lvdt_left, lvdt_right, '
+    rig_clock = (f'sim time in lock step (real-time factor 1, lockstep_timeout_s '
+                 f'{LOCKSTEP_TIMEOUT_S:g})' if sim else 'real time')
+    run_s = info.get('run_s', info.get('elapsed_s', 0))
+    span = f'{run_s / 60:.2f} min of rig time' if sim else \
+        f'{info.get("elapsed_s", 0) / 60:.2f} min'
+    rig_s = ' of rig time' if sim else ''
+    print(f'soak{mode}: sim_rig {rig_clock} {args.rate_hz:g} Hz, lvdt_left, lvdt_right, '
           'roll_estimator, lqr_controller (active, moderate), mcap_recorder on '
-          f'{len(LOOP_TOPICS)} topics; {info.get("elapsed_s", 0) / 60:.2f} min, '
-          f'{info.get("drops", 0)} drop tests every {args.drop_period:g} s, '
+          f'{len(LOOP_TOPICS)} topics; {span}, '
+          f'{info.get("drops", 0)} drop tests every {args.drop_period:g} s{rig_s}, '
           f'{os.cpu_count()} cores')
+    if sim:
+        elapsed = info.get('elapsed_s', 0.0)
+        print(f'sim time: {run_s:.1f} s of rig time in {elapsed:.1f} s of wall time (rig '
+              f'time at {run_s / max(elapsed, 1e-9):.2f} x the wall clock); every duration '
+              'below is rig time, except CPU (wall)')
     print()
     print('messages: the bag against what each publisher says it sent (between two of its '
           '/diagnostics)')
@@ -792,10 +1019,23 @@ def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
     print(f'recorder (its own counters): {rec}; lost by topic: '
           f'{info.get("recorder_lost_by_topic", "n/a")}; {info.get("messages_written", "?")} '
           f'messages written, bag {info.get("bag_mb", 0):.1f} MB')
+    if 'recorder_lag_ms' in info:
+        med, p99, worst = info['recorder_lag_ms']
+        print(f'recorder lag behind the rig (its clock at receipt less the sample stamp, '
+              f'{"rig" if sim else "wall"} time, rig topics): median {med:.1f} ms, p99 '
+              f'{p99:.1f} ms, max {worst:.1f} ms (its queues: 1000 messages, 5 s at '
+              f'{args.rate_hz:g} Hz; the reliable publishers keep 100, 0.5 s)')
+    if sim and 'recorder_dropped_before_clock_total' in info:
+        print('recorder: dropped_before_clock is judged in the run; over the whole recording '
+              f'{info["recorder_dropped_before_clock_total"]} (all at the start-up: '
+              'messages that came before its first /clock, before the run)')
     rig = info.get('rig', {})
+    misses = f', lockstep misses (no command within {LOCKSTEP_TIMEOUT_S:g} s, stepped on) ' \
+        f'{rig.get("lockstep_misses_in_run", "n/a")} in the run, ' \
+        f'{rig.get("lockstep_misses", "n/a")} with the start-up' if sim else ''
     print(f'rig: real_time_factor {rig.get("real_time_factor", "n/a")}, overruns (samples '
           f'skipped) {rig.get("overruns", "n/a")} of {rig.get("samples_published", "n/a")} '
-          f'published, commands rejected {rig.get("commands_rejected", "n/a")}')
+          f'published, commands rejected {rig.get("commands_rejected", "n/a")}{misses}')
     print()
     print('loop (not recorder) figures, in the same windows:')
     print('| what | value |')
@@ -809,8 +1049,13 @@ def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
         print(f'| drop peaks, first / last / max (deg; passive {PASSIVE_PEAK_DEG}) | '
               f'{peaks[0]:.2f} / {peaks[-1]:.2f} / {max(peaks):.2f} ({len(peaks)} drops) |')
     print()
-    print(f'timing per {args.window_s:g} s window: estimate age at command time, command '
-          'interval (ms)')
+    print(f'timing per {args.window_s:g} s window{rig_s}: estimate age at command time, '
+          'command interval (ms)')
+    if sim:
+        print('(sim time: both are differences of two stamps on the rig\'s clock, so '
+              'consistent; in lock step the age is no latency: 0 when every command came '
+              'before the next step. The wall-clock latency of the loop: n/a in sim time, '
+              'see bench/bench_loop.py)')
     print('| window (s) | commands | age median | age p99 | interval median | interval p99 '
           '| interval max | rig overruns |')
     print('|---|---|---|---|---|---|---|---|')
@@ -819,9 +1064,11 @@ def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
               f'{w.age_p99_ms:.2f} | {w.interval_median_ms:.2f} | {w.interval_p99_ms:.2f} | '
               f'{w.interval_max_ms:.1f} | {w.overruns} |')
     print()
-    print(f'processes (RSS slope after {args.warmup_s:g} s of warm-up, CPU over the run)')
-    print('| node | RSS start (MB) | RSS end (MB) | slope (kB/min) | CPU (s) | '
-          f'CPU (% of a core) | RSS every {args.window_s:g} s (MB) |')
+    per = 'kB per rig minute' if sim else 'kB/min'
+    print(f'processes (RSS slope after {args.warmup_s:g} s{rig_s} of warm-up, CPU over the '
+          f'run{" in wall time" if sim else ""})')
+    print(f'| node | RSS start (MB) | RSS end (MB) | slope ({per}) | CPU (s) | '
+          f'CPU (% of a core) | RSS every {args.window_s:g} s{rig_s} (MB) |')
     print('|---|---|---|---|---|---|---|')
     for n, m in fig.memory.items():
         cpu = fig.cpu_s.get(n, math.nan)
@@ -850,6 +1097,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--quick', action='store_true',
                         help='about 25 s of loop (5 s windows, 8 s warm-up, drops every 8 s)')
+    parser.add_argument('--sim-time', action='store_true',
+                        help='the rig on its own clock in lock step with the controller, the '
+                        'other nodes on use_sim_time: every duration is rig time and the rig '
+                        'never overruns (default: real time, the benchmark of real-time '
+                        'behaviour)')
+    parser.add_argument('--stall-s', type=float, default=60.0,
+                        help='--sim-time: FAIL when rig time advances less than 1 s in this '
+                        'many seconds of wall time')
     parser.add_argument('--minutes', type=float, default=10.0, help='length of the soak')
     parser.add_argument('--drop-period', type=float, default=20.0,
                         help='a drop test this often (s); the rig is reset half-way')
@@ -859,6 +1114,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not (args.minutes > 0 and math.isfinite(args.minutes)):
         parser.error('--minutes must be positive')
+    if not (args.stall_s > 0 and math.isfinite(args.stall_s)):
+        parser.error('--stall-s must be positive')
     args.rate_hz = 200.0               # config/sim_rig.yaml publish_rate_hz (not overridden)
     if args.quick:
         args.seconds, args.window_s, args.warmup_s = 25.0, 5.0, 8.0

@@ -1,11 +1,16 @@
 """bench/soak.py: its quick run passes with nothing lost, and its verdict fails when it should.
 
-The quick run is the whole soak shortened to ~25 s (the graph as separate processes, the
-recorder, the bag read back). The other tests feed the script's own counting and verdict
-functions fabricated figures: a lost message, a sequence gap, a stamp hole, recorder loss
-counters, memory growth, timing drift, a loop that is not closed each make it FAIL, and
-``main`` then exits 1. The quick run does not judge the timing drift (a neighbour's load in
-its 5 s windows reads as one); it still fails on every loss, memory and the closed loop.
+The quick run is the whole soak shortened to 25 s of rig time (the graph as separate
+processes, the recorder, the bag read back), in sim time (``--sim-time``): the rig runs on its
+own clock in lock step with the controller, so it never overruns, and on a slow or loaded
+machine its time just runs slower than the wall clock. The real-time soak (the default) is a
+benchmark of real-time behaviour and is not run here: whether a real-time rig keeps up
+depends on the machine's speed and load, which no test may depend on (on a loaded 2-core CI
+machine it did not). The other tests feed the script's own counting and verdict functions
+fabricated figures: a lost message, a sequence gap, a stamp hole, recorder loss counters,
+memory growth, timing drift, a loop that is not closed each make it FAIL, and ``main`` then
+exits 1. The quick run does not judge the timing drift (a neighbour's load in its 5 s windows
+reads as one); it still fails on every loss, memory and the closed loop.
 """
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ import re
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
+from types import ModuleType, SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -55,9 +60,17 @@ def message_rows(stdout: str) -> dict[str, list[str]]:
 
 
 def test_quick_soak_passes_and_loses_nothing(tmp_path: Path) -> None:
-    result = subprocess.run([sys.executable, str(SCRIPT), '--quick'], cwd=tmp_path,
-                            capture_output=True, text=True, timeout=150)
+    """25 s of rig time in sim time: not one message lost, memory flat, the loop closed.
+
+    The soak waits on rig time and FAILs by itself when rig time stands still (less than 1 s
+    of it in 60 s of wall time) or a start-up stage makes no progress for 180 s; the timeout
+    here only guards against a hang of the script itself (on 2 cores shared with other work
+    it took 1.3-1.6 min, with two more busy loops on them 1.9-2.6 min).
+    """
+    result = subprocess.run([sys.executable, str(SCRIPT), '--quick', '--sim-time'],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=1800)
     out = result.stdout
+    print(out)                                # the figures, in the log of a passing run too
     assert result.returncode == 0, out[-4000:] + result.stderr[-2000:]
     assert 'verdict: PASS' in out
     rows = message_rows(out)
@@ -72,9 +85,11 @@ def test_quick_soak_passes_and_loses_nothing(tmp_path: Path) -> None:
             continue
         assert int(expected) > 0, topic
         assert (in_bag, lost, gaps, holes, whole) == (expected, '0', '0', '0', '0'), topic
-    # 200 Hz for 25 s: each rig topic holds about 5000 samples between its diagnostics.
+    # 200 Hz for 25 s of rig time: each rig topic holds about 5000 samples between its
+    # diagnostics (less the rig time between the run's ends and the diagnostics nearest them).
     assert 4000 <= int(rows['sim/truth'][0]) <= 5200
     assert re.search(r'lost_sequence_gaps 0, write_errors 0, dropped_before_clock 0', out)
+    assert re.search(r'overruns \(samples skipped\) 0 of', out)  # lock step: none, ever
 
 
 # --- the verdict on fabricated figures -------------------------------------------------------
@@ -182,6 +197,31 @@ def test_main_exits_1_on_fail(monkeypatch: pytest.MonkeyPatch,
     assert 'verdict: FAIL: lvdt/left/raw: 1 lost of 12000' in capsys.readouterr().out
     monkeypatch.setattr(soak, 'run', lambda args, work: good_figures())
     assert soak.main(['--quick']) == 0
+
+
+def test_sim_time_run_clock_fails_only_when_rig_time_stands_still(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """--sim-time waits on rig time: a slow rig is no FAIL, a rig that (nearly) stops is."""
+    wall = [1000.0]
+    monkeypatch.setattr(soak.time, 'monotonic', lambda: wall[0])
+    probe = SimpleNamespace(rig_ns=5 * 10 ** 9, value=lambda node, key: '3')
+    clock = soak.RunClock(probe, True, stall_s=60.0)
+    clock.start()
+    for _ in range(600):                  # ten minutes at a tenth of real time: no FAIL
+        wall[0] += 1.0
+        probe.rig_ns += 100_000_000
+        clock.check()
+    assert clock.now() == pytest.approx(60.0)
+    with pytest.raises(RuntimeError, match='rig time stood still'):
+        for _ in range(40):               # lockstep misses only: 5 ms every 2 s
+            wall[0] += 2.0
+            probe.rig_ns += 5_000_000
+            clock.check()
+    real = soak.RunClock(probe, False, stall_s=60.0)
+    real.start()
+    wall[0] += 1000.0
+    real.check()                          # real time: the wall clock, never a stall
+    assert real.now() == pytest.approx(1000.0)
 
 
 # --- the counting on fabricated bag contents -------------------------------------------------
