@@ -39,6 +39,8 @@ _LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')
 _MAX_CATCH_UP = 10
 #: The interpreter's thread switch interval the rig asks for (see the physics thread).
 _SWITCH_INTERVAL_S = 0.0005
+#: Lock step: how often the physics thread looks for the command it waits for (s).
+_LOCKSTEP_POLL_S = 0.0005
 
 
 class SimRigNode(Node):
@@ -134,14 +136,23 @@ class SimRigNode(Node):
         """Tick every ``period_s`` (steady clock) until the node is destroyed."""
         next_s = time.monotonic()
         while not self._stop.is_set():
+            waiting = False
             try:
                 with self._lock:
-                    self._on_tick()
+                    waiting = self._on_tick()
             except Exception as exc:  # noqa: BLE001 (the thread must not die silently)
                 if not self.context.ok() or self._stop.is_set():
                     return     # shutting down: a publisher's context went invalid
                 self.get_logger().error(f'physics tick failed: {exc!r}',
                                         throttle_duration_sec=1.0)
+            if waiting:
+                # Lock step, the command not in yet: look again shortly. Not at the next
+                # tick (the rig would then run at whole periods, half its pace when the
+                # loop's round trip is a little longer than one), nor at once (a busy loop
+                # takes the CPU the loop needs). The pace restarts from the step.
+                next_s = time.monotonic()
+                self._stop.wait(_LOCKSTEP_POLL_S)
+                continue
             next_s += period_s
             delay = next_s - time.monotonic()
             if delay < -1.0:
@@ -214,18 +225,19 @@ class SimRigNode(Node):
         return res
 
     # --- stepping and outputs -------------------------------------------------------------
-    def _on_tick(self) -> None:
+    def _on_tick(self) -> bool:
+        """Step what is due; True when the lock step waits for a command."""
         p = self.binding.value
         steps = p.steps_per_publish
         if p.publish_clock:
             for _ in range(self._per_tick):
                 self._inputs.drain()      # what came in since the last step (locked)
                 if p.lockstep and not self._lockstep_ready(p):
-                    return
+                    return True
                 self.rig.step(steps)
                 self._publish(self.rig.outputs())
                 self._waiting_since = self._wall.now().nanoseconds
-            return
+            return False
         self._inputs.drain()
         behind = (self._wall.now().nanoseconds - self._wall_start) - \
             (self.rig.t_ns - self._sim_start)
@@ -237,6 +249,7 @@ class SimRigNode(Node):
         for _ in range(due):
             self.rig.step(steps)
             self._publish(self.rig.outputs())
+        return False
 
     def _lockstep_ready(self, p: SimRigParams) -> bool:
         """True when the command for the last sample is in, or the wait timed out."""

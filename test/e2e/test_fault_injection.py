@@ -3,7 +3,7 @@
 One graph for the module: ``sim_rig`` (200 Hz), ``lvdt_left``, ``lvdt_right``,
 ``roll_estimator`` and ``lqr_controller`` (mode active, autostart), plus an ``mcap_recorder``
 per test recording into the test's ``tmp_path``. The rig runs on its own clock (``/clock``,
-every node on sim time) in lock step with the controller, at most ``RTF`` times real time: it
+every node on sim time) in lock step with the controller, at most as fast as real time: it
 waits for the command of each sample (``lockstep_timeout_s`` of wall time, then steps on
 without it), so a slow or loaded machine slows the rig's time instead of making samples late,
 stale or skipped, and every figure below is judged in rig time. Real-time behaviour under load
@@ -73,8 +73,9 @@ HOLD = 20
 #: killed controller: 10 samples a second). Far above the loop's round trip, even loaded.
 LOCKSTEP_TIMEOUT_S = 0.1
 #: The rig's pace at most (sim seconds per wall second): in lock step it steps on as soon as
-#: the command is in, up to this; slower when the loop's round trip is longer.
-RTF = 3.0
+#: the command is in, up to this; slower when the loop's round trip is longer. Not faster:
+#: the probe, outside the lock step, hears about 7 messages a sample and must keep up.
+RTF = 1.0
 #: Every node on the rig's clock.
 SIM = {'use_sim_time': True}
 #: Wall time the rig's time may stand still before a wait fails (s).
@@ -302,13 +303,11 @@ class Loop:
     def now_ns(self) -> int:
         """The rig's time as far as heard: the newest sim/truth stamp, after taking in what
         the probe has queued (a lower bound of the rig's time now; 0 before any sample)."""
-        idle = 0
-        for _ in range(500):
+        idle, deadline = 0, time.monotonic() + 2.0
+        while idle < 3 and time.monotonic() < deadline:
             heard = self.probe.heard
             self.executor.spin_once(timeout_sec=0.0)
             idle = idle + 1 if self.probe.heard == heard else 0
-            if idle >= 3:
-                break
         return self.probe.truth[-1][0] if self.probe.truth else 0
 
     def rig_time_after(self) -> int:
