@@ -63,3 +63,17 @@ def spin_until(executor: object, predicate: Callable[[], bool], timeout_s: float
             return True
         executor.spin_once(timeout_sec=0.01)  # type: ignore[attr-defined]
     return predicate()
+
+
+def spin_while_progress(executor: object, done: Callable[[], bool],
+                        progress: Callable[[], object], stall_s: float) -> bool:
+    """Spin ``executor`` until ``done()`` holds, for as long as ``progress()`` keeps changing
+    (a count, the newest stamp): False only once it has not changed for ``stall_s``. For a
+    wait whose whole length depends on the machine's speed: a slow or loaded machine takes
+    longer, a stall fails."""
+    while not done():
+        seen = progress()
+        if not spin_until(executor, lambda seen=seen: done() or progress() != seen,
+                          stall_s):
+            return False
+    return True
