@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from conftest import spin_until
+from conftest import spin_while_progress
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -57,14 +57,41 @@ def test_an_unknown_executor_is_refused(domain: Any) -> None:
     assert "executor='fastest'" in result.stdout and 'Traceback' not in result.stderr
 
 
+#: The loop's nodes besides the rig: on sim time (a node-keyed file: ``--ros-args -p
+#: use_sim_time:=true`` would reach the rig too, which refuses it as the clock source).
+SIM_TIME_NODES = ('lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller')
+#: Commands judged, after half a second of sim time (the nodes matching each other).
+WINDOW = 400
+SAMPLE_NS = 5_000_000
+
+
 @pytest.mark.parametrize('kind', ['events', 'single'])
 def test_the_composed_loop_closes_the_loop(kind: str, domain: Any, ros_context: Any,
                                            executor: Any, tmp_path: Path) -> None:
     """Rig, drivers, estimator and an active controller in one process: every command is
-    traced to the sample behind it, and the commands follow the rig's samples."""
+    traced to the sample behind it, and every sample gets its own command.
+
+    In lock step on sim time (as ``his_experiment`` runs the loop): the rig publishes a
+    sample and steps on only once the command stamped at or after it is in, so no sample is
+    superseded however slow or loaded the machine, and a command's stamp (the controller's
+    sim clock) is exactly its sample's. How fast the loop is in real time is
+    ``bench/bench_loop.py``'s business (the ``composed`` variant), not a test's."""
     params = tmp_path / 'loop.yaml'
-    params.write_text(yaml.safe_dump({'lqr_controller': {'ros__parameters': {
-        'autostart': True, 'mode': 'active', 'publish_command_source': True}}}))
+    keyed: dict[str, Any] = {name: {'ros__parameters': {'use_sim_time': True}}
+                             for name in SIM_TIME_NODES}
+    keyed['lqr_controller']['ros__parameters'].update(
+        autostart=True, mode='active', publish_command_source=True)
+    for side in ('lvdt_left', 'lvdt_right'):
+        # Publishing from the second sane reading (not the sixth): until the drivers publish,
+        # most samples get no command and cost the rig its lock-step timeout each.
+        keyed[side]['ros__parameters']['recovery_samples'] = 1
+    # A generous wait for each command (a loaded machine may take long): a command the loop
+    # did not deliver in 2 s is a miss (the rig steps on), which the checks below see as a
+    # sample without a command of its own. Up to twice real time when the machine can.
+    keyed['sim_rig'] = {'ros__parameters': {
+        'publish_clock': True, 'lockstep': True, 'real_time_factor': 2.0,
+        'lockstep_timeout_s': 2.0}}
+    params.write_text(yaml.safe_dump(keyed))
     node = rclpy.create_node('probe', context=ros_context)
     executor.add_node(node)
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -75,34 +102,42 @@ def test_the_composed_loop_closes_the_loop(kind: str, domain: Any, ros_context: 
                                                        stamp_to_ns(m.time_ref))), qos)
     node.create_subscription(JointState, 'actuator/speed_cmd',
                              lambda m: commands.append(stamp_to_ns(m.header.stamp)), qos)
-    warm_up_ns = 2_000_000_000
+    warm_up_ns = 500_000_000
     with Graph(domain.domain_id, tmp_path / 'logs') as graph:
         proc = graph.start('control_loop', params_files=[params], params={'executor': kind})
 
         def settled() -> list[tuple[int, int]]:
-            # The first 2 s (the graph starting, discovery, the executor warming up) are not
-            # the loop in its steady state.
+            # The first half second of sim time (the nodes matching each other, the rig
+            # waiting out its timeout for samples no node heard) is not the steady loop.
             return [x for x in sources if x[0] >= sources[0][0] + warm_up_ns] if sources else []
-        assert spin_until(executor, lambda: len(settled()) >= 400, 60.0), proc.log_tail()
-        window = settled()[:400]
+
+        def progress() -> int:
+            graph.check_alive()
+            return len(sources)
+        # However slow the machine: the wait fails only when no command comes for a minute
+        # (the process starting under load included).
+        assert spin_while_progress(executor, lambda: len(settled()) >= WINDOW, progress,
+                                   stall_s=60.0), \
+            f'{len(sources)} traced commands, then none for 60 s\n{proc.log_tail()}'
+        window = settled()[:WINDOW]
         # Every traced command arrived on the command topic itself (waited for while the
         # process still runs).
-        traced = set(c for c, _ in window)
-        assert spin_until(executor, lambda: traced <= set(commands), 10.0), \
+        traced = {c for c, _ in window}
+        assert spin_while_progress(executor, lambda: traced <= set(commands),
+                                   lambda: len(traced.intersection(commands)),
+                                   stall_s=30.0), \
             f'{len(traced - set(commands))} traced commands never arrived'
         graph.check_alive()
     samples = [s for _, s in window]
     steps = [b - a for a, b in zip(samples, samples[1:])]
-    assert all(s > 0 and s % 5_000_000 == 0 for s in steps), \
-        f'commands repeated, out of order or off the samples: {sorted(set(steps))[:5]}'
-    # The controller takes the newest estimate only and drops too old ones (issue 13: never
-    # work through a backlog): a sample superseded before it got to it has no command of its
-    # own. A neighbour's load can stall the process now and then, so the load checks are
-    # statistical: most samples get a command, and most commands are fresh.
-    skipped = sum(s // 5_000_000 - 1 for s in steps)
-    assert skipped <= 100, f'{skipped} of {skipped + 400} samples without a command'
+    # Lock step: each sample has exactly one command of its own, in order. (The controller
+    # takes the newest estimate only and drops stale ones, issue 13; in lock step no newer
+    # estimate can exist before the command of this one is out, so none is dropped.)
+    assert all(s == SAMPLE_NS for s in steps), \
+        f'samples without a command, repeated or out of order: steps {sorted(set(steps))[:5]}'
     lag = np.array([c - s for c, s in window])
-    assert lag.min() > 0, 'a command stamped before its sample'
-    assert np.percentile(lag, 90) < 50_000_000, \
-        f'stale commands: lag p90 {np.percentile(lag, 90) / 1e6:.1f} ms'
+    # Issued on the controller's sim clock before the rig stepped on (a lock-step miss, the
+    # rig stepping on after its timeout, would show as a later stamp).
+    assert lag.min() >= 0, 'a command stamped before its sample'
+    assert lag.max() == 0, f'commands issued after the rig stepped on: {np.unique(lag)[:5]}'
     assert proc.popen.returncode == 0, proc.log_tail()
