@@ -5,12 +5,19 @@ rig stays within its limits and the loop goes on.
 One JointState on ``actuator/speed_cmd`` whose names lacked ``his_motor`` raised ValueError in
 ``sim_rig`` (only KeyError/IndexError were caught) and killed it. Here the loop's nodes and a
 configured ``fvi_sweep`` share the test's executor: an exception in any callback comes out of
-``spin_once`` and fails the test.
+``spin_once`` and fails the test (the rig's own callbacks spin on an executor of their own,
+which keeps what they raise; its inputs are read by its physics thread, and each malformed
+message must be counted).
+
+The loop runs in lock step on sim time and every malformed message is fed between two of the
+rig's samples and taken before the next: every node counts every one, on any machine.
 """
 from __future__ import annotations
 
 import math
 import string
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -132,20 +139,76 @@ def test_generated_messages_are_malformed() -> None:
                                  ('0x', '0y', '0z')))
 
 
+class Background:
+    """Nodes spun by an executor of their own on a thread of their own; what their callbacks
+    raise is kept (``errors``) for the test to fail on."""
+
+    def __init__(self, ctx: Any) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.errors: list[BaseException] = []
+        self._ctx = ctx
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name='background', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self._ctx.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception as exc:  # noqa: BLE001 (reported by the test)
+                if self._ctx.ok():
+                    self.errors.append(exc)
+
+    def close(self) -> None:
+        """Stop the thread, destroy the nodes, shut the executor down."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        for node in list(self.executor.get_nodes()):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def background(ros_context: Any) -> Iterator[Background]:
+    bg = Background(ros_context)
+    try:
+        yield bg
+    finally:
+        bg.close()
+
+
 def test_every_subscription_survives_malformed_messages(ros_context: Any, executor: Any,
+                                                        background: Background,
                                                         tmp_path: Path) -> None:
-    rig = SimRigNode(context=ros_context)
+    # The loop in lock step on sim time (as his_experiment runs it): the rig steps on only
+    # once the command of its newest sample is in, so the loop advances exactly as fast as
+    # the test's executor serves it, on any machine (in real time, on a loaded one, the
+    # controller dropped every estimate as stale and the loop stood still). The lock-step
+    # timeout only paces a sample whose command was lost. The rig's own callbacks (its
+    # status, services) spin apart: the feed below holds its physics still, and one of
+    # them waits for that meanwhile (its inputs are read by the physics thread anyway).
+    sim_time = [Parameter('use_sim_time', value=True)]
+    rig = SimRigNode(context=ros_context, parameter_overrides=[
+        Parameter('publish_clock', value=True), Parameter('lockstep', value=True),
+        Parameter('real_time_factor', value=1.0), Parameter('lockstep_timeout_s', value=2.0)])
+    # Publishing from the second sane reading (not the sixth): until the drivers publish,
+    # most samples get no command and cost the rig its lock-step timeout each.
     drivers = [LvdtDriverNode(context=ros_context, parameter_overrides=[
-        Parameter('side', value=side)]) for side in ('left', 'right')]
-    est = RollEstimatorNode(context=ros_context)
+        *sim_time, Parameter('side', value=side), Parameter('recovery_samples', value=1)])
+        for side in ('left', 'right')]
+    est = RollEstimatorNode(context=ros_context, parameter_overrides=sim_time)
     ctrl = LqrControllerNode(context=ros_context, parameter_overrides=[
-        Parameter('autostart', value=True), Parameter('mode', value='active')])
+        *sim_time, Parameter('autostart', value=True), Parameter('mode', value='active')])
     fvi = FviSweepNode(context=ros_context, parameter_overrides=[
-        Parameter('output_dir', value=str(tmp_path / 'fvi'))])
-    for node in (rig, *drivers, est, ctrl, fvi):
+        *sim_time, Parameter('output_dir', value=str(tmp_path / 'fvi'))])
+    background.executor.add_node(rig)
+    for node in (*drivers, est, ctrl, fvi):
         executor.add_node(node)
     fvi.trigger_configure()              # its subscriptions exist once configured
-    probe = rclpy.create_node('probe', context=ros_context)
+    # On the rig's clock too: the generated messages are stamped as honest ones would be.
+    probe = rclpy.create_node('probe', context=ros_context, parameter_overrides=sim_time)
     executor.add_node(probe)
     truth: list[JointState] = []      # not a topic fed here (actuator/state is)
     probe.create_subscription(JointState, 'sim/truth', truth.append,
@@ -183,32 +246,60 @@ def test_every_subscription_survives_malformed_messages(ros_context: Any, execut
     }
     pubs = {topic: probe.create_publisher(cls, topic, qos)
             for topic, (cls, qos, _) in feeds.items()}
+    # Discovery, then the loop runs (estimates valid, commands flowing): events, each with a
+    # generous limit (on a fast machine they come in a second or two).
     assert spin_until(executor, lambda: all(p.get_subscription_count() > 0
-                                            for p in pubs.values()), 10.0)
-    # The loop runs: estimates valid, commands flowing.
+                                            for p in pubs.values()), 60.0)
     assert spin_until(executor, lambda: ctrl.controller is not None and
-                      ctrl.controller.count['active'] > 20, 20.0)
-    for _ in range(PER_TOPIC):
-        for topic, (_, _, make) in feeds.items():
-            now = probe.get_clock().now().nanoseconds
-            pubs[topic].publish(make(now - int(rng.integers(0, 5_000_000))))
-        # One executor spins the whole loop and the feed: give it time to take everything.
-        spin_until(executor, lambda: False, 0.02)
-    active = ctrl.controller.count['active']
-    spin_until(executor, lambda: False, 0.5)              # in flight; the loop goes on
-    counts = {'sim_rig': rig._refusals.malformed,
-              'lvdt_left': drivers[0]._refusals.malformed,
-              'lvdt_right': drivers[1]._refusals.malformed,
-              'roll_estimator': est._refusals.malformed,
-              'lqr_controller': ctrl._refusals.malformed,
-              'fvi_sweep': fvi._refusals.malformed}
-    print(f'malformed messages counted: {counts}')
-    # Every node heard and counted them: rig 2 topics, estimator 4, controller 2, each driver
-    # and the sweep 1 (a loaded machine may lose some: short queues, the newest kept).
+                      ctrl.controller.count['active'] > 20, 60.0)
+
+    def counts() -> dict[str, int]:
+        return {'sim_rig': rig._refusals.malformed,
+                'lvdt_left': drivers[0]._refusals.malformed,
+                'lvdt_right': drivers[1]._refusals.malformed,
+                'roll_estimator': est._refusals.malformed,
+                'lqr_controller': ctrl._refusals.malformed,
+                'fvi_sweep': fvi._refusals.malformed}
+    # Every node hears and counts every one: rig 2 topics, estimator 4, controller 2, each
+    # driver and the sweep 1.
     expected = {'sim_rig': 2, 'lvdt_left': 1, 'lvdt_right': 1, 'roll_estimator': 4,
                 'lqr_controller': 2, 'fvi_sweep': 1}
+
+    def settled() -> bool:
+        # The estimate of the rig's newest sample has reached the controller: nothing of the
+        # loop is in flight (the rig, held, steps no further).
+        return est._last_stamp_ns == rig.rig.t_ns and \
+            ctrl.controller._last_seen_ns == rig.rig.t_ns
+
+    def taken(n: int, names: tuple[str, ...]) -> bool:
+        now = counts()
+        return all(now[name] >= expected[name] * n for name in names)
+    others = tuple(name for name in expected if name != 'sim_rig')
+    for n in range(1, PER_TOPIC + 1):
+        # The controller keeps only the newest estimate (depth 1): a malformed one and an
+        # honest one in its queue together would push one out (a count short, or a sample
+        # without its command that the rig waits out). So each round is fed with the rig
+        # held (its physics waits for its lock) and the loop settled on the rig's newest
+        # sample, and taken in full before the rig goes on: nothing is lost from a queue,
+        # however slow the machine.
+        with rig._lock:
+            assert spin_until(executor, settled, 60.0), f'round {n}: the loop never settled'
+            for topic, (_, _, make) in feeds.items():
+                now = probe.get_clock().now().nanoseconds
+                pubs[topic].publish(make(now - int(rng.integers(0, 5_000_000))))
+            assert spin_until(executor, lambda n=n: taken(n, others), 60.0), \
+                f'round {n}: counted {counts()}, expected {n} per topic'
+        # The rig reads its two topics on its physics thread, once it may step again.
+        assert spin_until(executor, lambda n=n: taken(n, ('sim_rig',)), 60.0), \
+            f'round {n}: counted {counts()}, expected {n} per topic'
+    active = ctrl.controller.count['active']
+    # The loop goes on: more active commands (each needs a fresh, valid estimate), for as
+    # long again as the feed took in rig time.
+    assert spin_until(executor, lambda: ctrl.controller.count['active'] > active + 100, 60.0)
+    final = counts()
+    print(f'malformed messages counted: {final}')
     for name, topics in expected.items():
-        assert 0.3 * topics * PER_TOPIC <= counts[name] <= topics * PER_TOPIC, name
+        assert final[name] == topics * PER_TOPIC, name
     # The rig stayed within its limits, every value finite, and the loop went on.
     p = rig.binding.value.actuator
     assert len(truth) > 100
@@ -220,3 +311,4 @@ def test_every_subscription_survives_malformed_messages(ros_context: Any, execut
         assert m.effort[3] == 0.0     # no disturbance was ever applied
     assert ctrl.controller.count['active'] > active
     assert rig._physics.is_alive()
+    assert background.errors == []
