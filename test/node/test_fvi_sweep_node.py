@@ -2,33 +2,45 @@
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import spin_until
+from conftest import spin_until, spin_while_progress
 
 rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped  # noqa: E402
 from lifecycle_msgs.msg import Transition  # noqa: E402
 from lifecycle_msgs.srv import ChangeState  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.core.lti import TransferFunction  # noqa: E402
 from his_control.core.model_io import load_model  # noqa: E402
-from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
-from his_control.ros.msgs import STATE_QOS, ns_to_stamp, stamp_to_ns  # noqa: E402
+from his_control.ros.fvi_sweep import RECORD_QOS, FviSweepNode  # noqa: E402
+from his_control.ros.msgs import (  # noqa: E402
+    CLOCK_QOS,
+    STATE_QOS,
+    joint_state,
+    ns_to_stamp,
+    stamp_to_ns,
+)
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
 
 # A well-damped plant (1.5 Hz, damping 0.25: the transient is gone in 2 s) keeps the sweep
 # short. SI: rad per N*m.
 PLANT = TransferFunction.from_coefficients([-0.001, 0.178], [1.0, 4.71, 88.8])
+NS = 1_000_000_000
 
 
 class Probe:
@@ -63,7 +75,110 @@ class Probe:
         return {kv.key: kv.value for kv in status.values}
 
 
+class OwnClock:
+    """The test's own sim time for a sweep without a rig: it publishes ``/clock`` and a
+    roll measurement (``roll(t)``: a Vector3Stamped, or None for none) one sample at a time,
+    and the next only once the sweep has had its tick for this one (its moment stamped with
+    it: the probe hears it), so no sample is lost or late however slow the machine."""
+
+    def __init__(self, probe: Probe, fvi: FviSweepNode, roll: Callable[[int], Any]) -> None:
+        self.probe, self.fvi, self.roll = probe, fvi, roll
+        self.clock = probe.node.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        self.pub = probe.node.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
+        self.t_ns = NS
+
+    def wait_matched(self) -> None:
+        """Until the sweep (configured) hears the clock and the roll and the probe hears
+        the moment: from the first sample on nothing is lost."""
+        assert spin_until(self.probe.executor, lambda: (
+            self.clock.get_subscription_count() >= 1 and
+            self.pub.get_subscription_count() >= 1 and
+            self.fvi._pub_moment is not None and
+            self.fvi._pub_moment.get_subscription_count() >= 1), 30.0)
+
+    def run(self, until: Callable[[], bool]) -> None:
+        """Sample after sample until ``until()`` (a sample's tick waited for 60 s at most)."""
+        probe, fvi = self.probe, self.fvi
+        while not until():
+            t = self.t_ns
+            self.clock.publish(ClockMsg(clock=ns_to_stamp(t)))
+            msg = self.roll(t)
+            if msg is not None:
+                self.pub.publish(msg)
+            assert spin_until(probe.executor, lambda t=t: until() or (
+                fvi.session is not None and fvi.session.finished) or (
+                bool(probe.moment) and probe.moment[-1][0] >= t), 60.0), \
+                f'no tick of the sweep for {t / 1e9:.3f} s'
+            if fvi.session is not None and fvi.session.finished and not until():
+                # Done: the sweep ticks no more; the clock goes on (what it writes is not
+                # paced by the clock).
+                assert spin_until(probe.executor, until, 60.0)
+            self.t_ns += 5_000_000
+
+
+class LockStep:
+    """A rig in lock step, and what paces it, on an executor of their own spun on its own
+    thread (the test's executor then wakes no more often per sample than the sweep needs,
+    and rebuilds a wait set without the rig's many entities).
+
+    The pacer stands in for a controller: it answers each of the rig's samples with a zero
+    speed command (the motor held, as with no controller), at once while the sweep publishes
+    no moment, then once the sweep's moment for that sample is out. The rig steps on only
+    after the sweep has had its tick for the sample, so every moment is applied over exactly
+    the sample after its stamp, however slow the machine."""
+
+    def __init__(self, ctx: Any) -> None:
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.node = rclpy.create_node('fvi_pacer', context=ctx)
+        self.pace = 'truth'               # then 'moment', from the sweep's first one
+        self._command = self.node.create_publisher(JointState, 'actuator/speed_cmd',
+                                                   STATE_QOS)
+        self.node.create_subscription(WrenchStamped, 'disturbance/roll_moment',
+                                      self._on_moment, RECORD_QOS)
+        self.node.create_subscription(JointState, 'sim/truth', self._on_truth, RECORD_QOS)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._ctx = ctx
+        self._thread = threading.Thread(target=self._spin, name='lock step', daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self._ctx.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _answer(self, pace: str, t_ns: int) -> None:
+        if self.pace == pace:
+            self._command.publish(joint_state(t_ns, ['his_motor'], [0.0], [0.0], [0.0]))
+
+    def _on_moment(self, msg: WrenchStamped) -> None:
+        if self.pace == 'truth':
+            self.pace = 'moment'
+        self._answer('moment', stamp_to_ns(msg.header.stamp))
+
+    def _on_truth(self, msg: JointState) -> None:
+        self._answer('truth', stamp_to_ns(msg.header.stamp))
+
+    def close(self) -> None:
+        """Stop the thread, destroy the nodes (the rig's physics with it), shut down."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        for node in list(self.executor.get_nodes()):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def lockstep(ros_context: Any) -> Iterator[LockStep]:
+    ls = LockStep(ros_context)
+    try:
+        yield ls
+    finally:
+        ls.close()
+
+
 def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 2.0,
+          lockstep: LockStep | None = None,
           **overrides: Any) -> tuple[SimRigNode, FviSweepNode, Probe]:
     model = tmp_path / 'plant.yaml'
     model.write_text(f'num: {list(PLANT.num)}\nden: {list(PLANT.den)}\n'
@@ -73,9 +188,13 @@ def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 2.0,
     # the rig's 400 samples/s of sim/truth on a loaded machine (falling behind, it sees the
     # roll late on the rig's clock; roll_timeout_s of 5 s of rig time lets it catch up: a
     # lost measurement is the unit tests' and the fault suite's case, not these).
+    # With a ``lockstep`` (LockStep: the rig on its executor, its pacer answering the
+    # samples) the rig waits for each sample to be answered (2 s of wall time, then it steps
+    # on) and runs at most ``rtf`` times real time, as fast as the sweep takes it.
     rig = SimRigNode(context=ctx, parameter_overrides=[
         Parameter('model_file', value=str(model)), Parameter('publish_clock', value=True),
-        Parameter('real_time_factor', value=rtf)])
+        Parameter('real_time_factor', value=rtf), Parameter('lockstep', value=bool(lockstep)),
+        Parameter('lockstep_timeout_s', value=2.0)])
     # Roll from the rig's ground truth: the test needs no estimator. The sweep excites once
     # the rig and the probe both listen: the probe hears every moment it sends.
     params = dict(roll_topic='sim/truth', roll_type='joint_state', count=3, f_min_hz=0.7,
@@ -86,23 +205,32 @@ def start(ctx: Any, executor: Any, tmp_path: Path, rtf: float = 2.0,
     fvi = FviSweepNode(context=ctx, parameter_overrides=[
         Parameter('use_sim_time', value=True)] + [
         Parameter(k.replace('__', '.'), value=v) for k, v in params.items()])
-    executor.add_node(rig)
+    (executor if lockstep is None else lockstep.executor).add_node(rig)
     executor.add_node(fvi)
     return rig, fvi, Probe(ctx, executor)
 
 
-def test_node_identifies_the_plant(ros_context: Any, executor: Any, tmp_path: Path) -> None:
-    # The input is the moment the rig applied (sim/truth effort): in sim time the commanded
-    # moment reaches the rig 0-2 rig samples late, varying with the load (see the report).
-    rig, fvi, probe = start(ros_context, executor, tmp_path, input_source='joint_state',
-                            **{'fit.weighting': 'relative'})
+def test_node_identifies_the_plant(ros_context: Any, executor: Any, tmp_path: Path,
+                                   lockstep: LockStep) -> None:
+    # The input is the moment the rig applied (sim/truth effort). In lock step each moment
+    # is applied over exactly the sample after its stamp: free-running, a loaded machine
+    # made the sweep's ticks late or skipped on the rig's clock (moments held 10-40 ms) and
+    # lost sim/truth samples (the publisher's history overran), and the coherence fell.
+    rig, fvi, probe = start(ros_context, executor, tmp_path, lockstep=lockstep,
+                            input_source='joint_state', **{'fit.weighting': 'relative'})
     assert probe.transition(Transition.TRANSITION_CONFIGURE)
-    # Configured but not active: the rig must not move (the probe listens: not vacuous).
+    # Configured but not active: for half a second of rig time nothing excites the rig
+    # (the probe listens: not vacuous).
     assert spin_until(executor, lambda: fvi._pub_moment.get_subscription_count() >= 2, 10.0)
-    spin_until(executor, lambda: False, 0.5)
-    assert probe.moment == [] and rig.rig.t_ns > 2 * 10**8
+    t_configured = rig.rig.t_ns
+    assert spin_until(executor, lambda: rig.rig.t_ns > t_configured + NS // 2, 60.0)
+    assert probe.moment == []
     assert probe.transition(Transition.TRANSITION_ACTIVATE)
-    assert spin_until(executor, lambda: fvi.results is not None, 60.0), fvi.session.state
+    # However long the sweep takes on this machine: it fails only if the rig's time stands
+    # still for 60 s.
+    assert spin_while_progress(executor, lambda: fvi.results is not None,
+                               lambda: rig.rig.t_ns, 60.0), fvi.session.state
+    lockstep.pace = 'truth'           # the sweep publishes no more: the rig runs on
     assert fvi.session.state == 'done'
     points = fvi.session.points
     assert len(points) == 3
@@ -128,7 +256,7 @@ def test_node_identifies_the_plant(ros_context: Any, executor: Any, tmp_path: Pa
     assert spin_until(executor, lambda: any(
         probe.values(s)['state'] == 'done' and probe.values(s)['output'] for s in
         probe.progress), 5.0)
-    steps = {probe.values(s)['step'] for s in probe.progress}
+    steps = {probe.values(s).get('step') for s in probe.progress}
     assert {'1', '2', '3'} <= steps
     assert all(s.level != DiagnosticStatus.ERROR for s in probe.progress)
     assert probe.diagnostics
@@ -139,20 +267,29 @@ def test_node_identifies_the_plant(ros_context: Any, executor: Any, tmp_path: Pa
 
 
 def test_roll_limit_aborts_and_the_moment_ramps_to_zero(ros_context: Any, executor: Any,
-                                                        tmp_path: Path) -> None:
+                                                        tmp_path: Path,
+                                                        lockstep: LockStep) -> None:
     # 30 N*m at the resonance would roll about 6 deg; the limit is 1 deg.
     # The measured-moment input path (the rig's applied moment) is exercised here too.
-    _, fvi, probe = start(ros_context, executor, tmp_path, count=1, f_min_hz=1.5,
-                          f_max_hz=1.5, amplitude_nm=30.0, roll_limit_deg=1.0,
-                          abort_ramp_s=0.3, ramp_max_s=2.0, input_source='joint_state')
+    # In lock step the sweep has its tick at every sample, so the ramp reaches zero on the
+    # sample it is due (free-running, a loaded machine's late ticks made the zero late).
+    rig, fvi, probe = start(ros_context, executor, tmp_path, lockstep=lockstep, count=1,
+                            f_min_hz=1.5, f_max_hz=1.5, amplitude_nm=30.0,
+                            roll_limit_deg=1.0, abort_ramp_s=0.3, ramp_max_s=2.0,
+                            input_source='joint_state')
     assert fvi.trigger_configure() == fvi.trigger_activate()
-    assert spin_until(executor, lambda: fvi.session.state == 'aborted', 30.0)
+    assert spin_while_progress(executor, lambda: fvi.session.state == 'aborted',
+                               lambda: rig.rig.t_ns, 60.0), fvi.session.state
+    lockstep.pace = 'truth'           # the sweep publishes no more: the rig runs on
     assert 'beyond the limit 1 deg' in fvi.session.reason
     assert spin_until(executor, lambda: any(
         s.level == DiagnosticStatus.ERROR and 'limit' in probe.values(s)['reason']
         for s in probe.progress), 5.0)
     assert any(s.level == DiagnosticStatus.ERROR for s in probe.diagnostics)
-    spin_until(executor, lambda: False, 0.5)
+    # Every moment the sweep published, the final zero included, has reached the probe.
+    last_ns = int(fvi.session.commands.arrays()[0][-1])
+    assert spin_until(executor, lambda: bool(probe.moment) and probe.moment[-1][0] >= last_ns,
+                      10.0)
     abort_ns = fvi.session.abort_ns
     assert abort_ns is not None
     t = np.array([s for s, _ in probe.moment])
@@ -230,17 +367,22 @@ def test_no_listener_never_excites_and_gives_up(ros_context: Any, executor: Any,
 
 
 def test_listener_lost_mid_sweep_aborts_with_the_ramp(ros_context: Any, executor: Any,
-                                                      tmp_path: Path) -> None:
-    # Two subscribers wanted (the rig and the probe); the probe's goes away mid-sweep: the
-    # sweep aborts, and the moment it commands ramps linearly to zero over abort_ramp_s.
-    _, fvi, probe = start(ros_context, executor, tmp_path, min_subscribers=2,
-                          abort_ramp_s=0.3)
+                                                      tmp_path: Path,
+                                                      lockstep: LockStep) -> None:
+    # Three subscribers wanted (the rig, the lock step's pacer and the probe); the probe's
+    # goes away mid-sweep: the sweep aborts, and the moment it commands ramps linearly to
+    # zero over abort_ramp_s (in lock step: a tick at every sample, see the roll limit).
+    rig, fvi, probe = start(ros_context, executor, tmp_path, lockstep=lockstep,
+                            min_subscribers=3, abort_ramp_s=0.3)
     assert fvi.trigger_configure() == fvi.trigger_activate()
-    assert spin_until(executor, lambda: fvi.session.state == 'running' and
-                      len(probe.moment) > 100 and abs(probe.moment[-1][1]) > 0.5, 30.0)
+    assert spin_while_progress(executor, lambda: fvi.session.state == 'running' and
+                               len(probe.moment) > 100 and abs(probe.moment[-1][1]) > 0.5,
+                               lambda: rig.rig.t_ns, 60.0), fvi.session.state
     sub = next(s for s in probe.node.subscriptions if s.topic_name == '/disturbance/roll_moment')
     probe.node.destroy_subscription(sub)
-    assert spin_until(executor, lambda: fvi.session.state == 'aborted', 10.0)
+    assert spin_while_progress(executor, lambda: fvi.session.state == 'aborted',
+                               lambda: rig.rig.t_ns, 60.0), fvi.session.state
+    lockstep.pace = 'truth'           # the sweep publishes no more: the rig runs on
     assert 'the rig stopped listening' in fvi.session.reason
     t, u = fvi.session.commands.arrays()
     abort_ns = fvi.session.abort_ns
@@ -270,9 +412,10 @@ def test_noise_alone_identifies_nothing(ros_context: Any, executor: Any,
                                         tmp_path: Path) -> None:
     # No rig: a listener takes the moment and a roll that is noise alone comes back (what a
     # sweep sees with the rig switched off). The sweep runs, keeps its points and raw data,
-    # writes no model and says so as an ERROR.
-    from geometry_msgs.msg import Vector3Stamped
+    # writes no model and says so as an ERROR. On the test's own clock (OwnClock): on a wall
+    # timer, a loaded machine lost roll samples and with them a whole segment.
     fvi = FviSweepNode(context=ros_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)] + [
         Parameter(k, value=v) for k, v in dict(
             count=3, f_min_hz=1.0, f_max_hz=3.0, settle_min_s=0.5, settle_periods=0.0,
             measure_periods=2, measure_min_s=0.0, ramp_max_s=0.2,
@@ -280,16 +423,17 @@ def test_noise_alone_identifies_nothing(ros_context: Any, executor: Any,
     executor.add_node(fvi)
     probe = Probe(ros_context, executor)
     rng = np.random.default_rng(7)
-    roll = probe.node.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
 
-    def noise() -> None:
+    def noise(t_ns: int) -> Vector3Stamped:
         msg = Vector3Stamped()
-        msg.header.stamp = probe.node.get_clock().now().to_msg()
+        msg.header.stamp = ns_to_stamp(t_ns)
         msg.vector.x = float(rng.normal(0.0, 1e-3))
-        roll.publish(msg)
-    probe.node.create_timer(0.005, noise)
-    assert fvi.trigger_configure() == fvi.trigger_activate()
-    assert spin_until(executor, lambda: fvi.results is not None, 60.0), fvi.session.state
+        return msg
+    clock = OwnClock(probe, fvi, noise)
+    assert fvi.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    clock.wait_matched()
+    assert fvi.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    clock.run(lambda: fvi.results is not None)
     res = fvi.results
     assert fvi.session.state == 'done' and len(fvi.session.points) == 3
     assert 'below the quality thresholds' in res.refused
@@ -325,30 +469,32 @@ def test_a_future_stamped_roll_is_refused_and_a_lost_roll_still_aborts(
     # A roll sample stamped an hour ahead, then silence: refused and counted, so the sweep
     # still sees its roll measurement lost and aborts (taken, the hour-ahead stamp would
     # have been "the newest measurement" for an hour, and the moment kept going).
-    from geometry_msgs.msg import Vector3Stamped
+    # On the test's own clock (OwnClock): on a wall timer, a loaded machine's late ticks
+    # could lose the roll for roll_timeout_s before the hour-ahead sample was sent.
     fvi = FviSweepNode(context=ros_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True)] + [
         Parameter(k, value=v) for k, v in dict(
             count=3, f_min_hz=1.0, f_max_hz=3.0, settle_min_s=5.0, roll_timeout_s=0.3,
             output_dir=str(tmp_path / 'fvi')).items()])
     executor.add_node(fvi)
     probe = Probe(ros_context, executor)
-    roll = probe.node.create_publisher(Vector3Stamped, 'roll/measured', STATE_QOS)
     ahead = [0]
 
-    def publish() -> None:
+    def roll(t_ns: int) -> Vector3Stamped | None:
         if ahead[0] < 0:
-            return                                   # the sensor went silent
+            return None                              # the sensor went silent
         msg = Vector3Stamped()
-        msg.header.stamp = ns_to_stamp(probe.node.get_clock().now().nanoseconds + ahead[0])
-        roll.publish(msg)
+        msg.header.stamp = ns_to_stamp(t_ns + ahead[0])
         if ahead[0] > 0:
             ahead[0] = -1
-    probe.node.create_timer(0.005, publish)
-    assert fvi.trigger_configure() == fvi.trigger_activate()
-    assert spin_until(executor, lambda: fvi.session.state == 'running' and
-                      len(probe.moment) > 50, 20.0)
-    ahead[0] = 3600 * 10**9
-    assert spin_until(executor, lambda: fvi.session.state == 'aborted', 10.0)
+        return msg
+    clock = OwnClock(probe, fvi, roll)
+    assert fvi.trigger_configure() == TransitionCallbackReturn.SUCCESS
+    clock.wait_matched()
+    assert fvi.trigger_activate() == TransitionCallbackReturn.SUCCESS
+    clock.run(lambda: fvi.session.state == 'running' and len(probe.moment) > 50)
+    ahead[0] = 3600 * NS
+    clock.run(lambda: fvi.session.state == 'aborted')
     assert fvi.session.reason.startswith('roll measurement lost')
     assert fvi._gate.counts['future'] == 1
     assert spin_until(executor, lambda: any(
