@@ -11,8 +11,9 @@ is what the benchmarks measure (bench/bench_loop.py, bench/soak.py, bench/bench_
 
 A probe node in this process hears what the rig does (``sim/truth``: the 'his_motor' effort
 is the motor speed command the rig applies, its velocity the motor speed) and what the nodes
-say on ``/diagnostics``; each test also reads its bag back. Waits end on rig time (a timeout is so many seconds of rig time), or when
-the rig's time stands still for ``STALL_S`` of wall time. The faults:
+say on ``/diagnostics``; each test also reads its bag back. Waits end on rig time (a timeout
+is so many seconds of rig time), or when the rig's time stands still for ``STALL_S`` of wall
+time. The faults:
 
 1. an LVDT reading NaN, infinity, out of stroke, stuck, spiking, or dropping out (sim_rig's
    live ``fault_<side>.mode``);
