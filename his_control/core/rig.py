@@ -109,7 +109,8 @@ class SimRigParams(Params):
     disturbance_timeout_s: float = param(0.5, 'a disturbance moment older than this is '
                                          'dropped to zero', lo=1e-3, hi=100.0, read_only=True)
     lockstep: bool = param(False, 'sim time only: after each sample wait for a speed command '
-                           'stamped at or after it before stepping on (a closed loop that '
+                           'stamped at or after it (and, while roll moments come one a '
+                           'sample, for its moment) before stepping on (a closed loop that '
                            'runs faster than real time without the graph\'s latency)',
                            read_only=True)
     lockstep_timeout_s: float = param(0.1, 'lockstep: wall time to wait for the command, '

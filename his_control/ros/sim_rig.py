@@ -252,11 +252,19 @@ class SimRigNode(Node):
         return False
 
     def _lockstep_ready(self, p: SimRigParams) -> bool:
-        """True when the command for the last sample is in, or the wait timed out."""
+        """True when the command for the last sample is in (and, while a roll moment comes
+        every sample, its moment too), or the wait timed out."""
         if self._published == 0:
             return True
+        t = self.rig.t_ns
         stamp = self.rig.command_gate.stamp_ns
-        if stamp is not None and stamp >= self.rig.t_ns:
+        moment = self.rig.disturbance_gate.stamp_ns
+        # A moment stream (the FVI sweep's excitation, one a sample): without its sample the
+        # rig would hold the last moment whenever the sweep's tick is late (seen under load:
+        # moments held 10-40 ms, and a short sweep's b1 17 % off). A stream that stops
+        # costs one timeout, then the rig waits for the command alone.
+        streaming = moment is not None and moment >= t - self._publish_ns
+        if stamp is not None and stamp >= t and (not streaming or moment >= t):
             return True
         if self._wall.now().nanoseconds - self._waiting_since > p.lockstep_timeout_s * NS:
             self._lockstep_misses += 1

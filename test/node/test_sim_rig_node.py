@@ -176,3 +176,53 @@ def test_lockstep_waits_for_the_command_of_each_sample(ros_context: Any,
     assert spin_until(executor, lambda: rig._lockstep_misses >= 3, 5.0)
     samples_per_s = (len(probe.msgs['truth']) - n) / (time.monotonic() - start)
     assert samples_per_s < 1.0 / 0.2 + 2.0
+
+
+def test_lockstep_waits_for_a_moment_stream_and_lets_it_stop(ros_context: Any,
+                                                             executor: Any) -> None:
+    """While roll moments come one a sample (an FVI sweep), the lock step waits for each
+    sample's moment as well as its command: a late moment is applied at its own sample, never
+    held over from the one before. When the stream stops the rig waits one timeout, then
+    for the command alone."""
+    rig = make_rig(ros_context, executor, publish_clock=True, real_time_factor=10.0,
+                   lockstep=True, lockstep_timeout_s=0.5)
+    probe = Probe(ros_context, executor)
+    pending: list[int] = []
+    sent: dict[int, float] = {}
+    streaming = [True]
+
+    def answer(msg: JointState) -> None:      # a controller at once, a sweep a tick later
+        stamp = stamp_to_ns(msg.header.stamp)
+        probe.command(0.0, stamp)
+        if streaming[0]:
+            pending.append(stamp)
+
+    def late_moment() -> None:
+        while pending:
+            stamp = pending.pop(0)
+            sent[stamp] = 1.0 + (stamp // 5_000_000) % 7      # N*m, a new value each sample
+            msg = WrenchStamped()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
+            msg.header.frame_id = 'roll_actuator'
+            msg.wrench.torque.x = sent[stamp]
+            probe.dist.publish(msg)
+    probe.node.create_subscription(JointState, 'sim/truth', answer, STATE_QOS)
+    probe.node.create_timer(0.003, late_moment)
+    assert spin_until(executor, lambda: len(sent) > 200, 30.0)
+    misses = rig._lockstep_misses
+    # sim/truth effort of 'roll_actuator': the moment the rig applied over the step to it.
+    truth = probe.msgs['truth']
+    col = list(truth[0].name).index('roll_actuator')
+    applied = {stamp_to_ns(m.header.stamp): m.effort[col] for m in truth}
+    period = 5_000_000
+    checked = [s for s in sorted(sent)[5:-5] if s + period in applied]
+    assert len(checked) > 150
+    wrong = [(s, sent[s], applied[s + period]) for s in checked
+             if applied[s + period] != sent[s]]
+    assert wrong == [], f'{len(wrong)} samples stepped without their moment: {wrong[:3]}'
+    assert misses <= 1
+    # The stream stops: one timeout, then the rig steps on the commands alone.
+    streaming[0] = False
+    n = len(probe.msgs['truth'])
+    assert spin_until(executor, lambda: len(probe.msgs['truth']) > n + 100, 20.0)
+    assert rig._lockstep_misses <= misses + 1
