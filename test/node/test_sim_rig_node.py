@@ -6,7 +6,7 @@ import time
 from typing import Any
 
 import pytest
-from conftest import spin_until
+from conftest import spin_until, spin_while_progress
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -115,9 +115,13 @@ def test_drop_test_and_reset_services(ros_context: Any, executor: Any) -> None:
     res = call(executor, drop)
     assert res.success and 'N*m' in res.message
     t_drop = rig.rig.drop_start_ns
-    assert spin_until(executor, lambda: probe.msgs['truth'] and
-                      probe.msgs['truth'][-1].header.stamp.sec * 10**9 +
-                      probe.msgs['truth'][-1].header.stamp.nanosec > t_drop + 10**9, 10.0)
+    # The rig runs free at 4x on its own thread, in this process: a loaded machine leaves this
+    # executor a backlog of up to the queue's depth behind it, which it works through (the
+    # waits last as long as samples keep coming in).
+    truth = probe.msgs['truth']
+    assert spin_while_progress(executor, lambda: bool(truth) and
+                               stamp_to_ns(truth[-1].header.stamp) > t_drop + 10**9,
+                               lambda: len(truth), 10.0)
     peak = max(m.position[0] for m in probe.msgs['truth'])
     assert math.degrees(peak) == pytest.approx(4.56, abs=0.05)
     assert probe.msgs['clock'], '/clock is published in sim-time mode'
@@ -126,7 +130,7 @@ def test_drop_test_and_reset_services(ros_context: Any, executor: Any) -> None:
 
     def after() -> list[Any]:
         return [m for m in probe.msgs['truth'] if stamp_to_ns(m.header.stamp) > t_reset]
-    assert spin_until(executor, lambda: len(after()) > 10, 5.0)
+    assert spin_while_progress(executor, lambda: len(after()) > 10, lambda: len(truth), 10.0)
     assert all(abs(m.position[0]) < 1e-9 for m in after())      # at rest from the reset on
 
 
