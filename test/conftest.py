@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import signal
+import threading
 import time
 from typing import Callable, Iterator
 
@@ -77,3 +78,35 @@ def spin_while_progress(executor: object, done: Callable[[], bool],
                           stall_s):
             return False
     return True
+
+
+class BackgroundExecutor:
+    """Nodes spun by a single-threaded executor of their own, on a thread of their own (rclpy
+    imported on use: conftest loads without ROS). What their callbacks raise is kept
+    (``errors``) for the test to fail on; ``close`` stops the thread and destroys the nodes."""
+
+    def __init__(self, ctx: object, name: str = 'background') -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.errors: list[BaseException] = []
+        self._ctx = ctx
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name=name, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self._ctx.ok():  # type: ignore[attr-defined]
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception as exc:  # noqa: BLE001 (reported by the test)
+                if self._ctx.ok():  # type: ignore[attr-defined]
+                    self.errors.append(exc)
+
+    def close(self) -> None:
+        """Stop the thread, destroy the nodes, shut the executor down."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        for node in list(self.executor.get_nodes()):
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()

@@ -2,14 +2,13 @@
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest import spin_until, spin_while_progress
+from conftest import BackgroundExecutor, spin_until, spin_while_progress
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -17,7 +16,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped  # noqa: E402
 from lifecycle_msgs.msg import Transition  # noqa: E402
 from lifecycle_msgs.srv import ChangeState  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
@@ -128,7 +126,8 @@ class LockStep:
     the sample after its stamp, however slow the machine."""
 
     def __init__(self, ctx: Any) -> None:
-        self.executor = SingleThreadedExecutor(context=ctx)
+        self._background = BackgroundExecutor(ctx, 'lock step')
+        self.executor = self._background.executor
         self.node = rclpy.create_node('fvi_pacer', context=ctx)
         self.pace = 'truth'               # then 'moment', from the sweep's first one
         self._command = self.node.create_publisher(JointState, 'actuator/speed_cmd',
@@ -137,14 +136,6 @@ class LockStep:
                                       self._on_moment, RECORD_QOS)
         self.node.create_subscription(JointState, 'sim/truth', self._on_truth, RECORD_QOS)
         self.executor.add_node(self.node)
-        self._stop = threading.Event()
-        self._ctx = ctx
-        self._thread = threading.Thread(target=self._spin, name='lock step', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self._ctx.ok():
-            self.executor.spin_once(timeout_sec=0.05)
 
     def _answer(self, pace: str, t_ns: int) -> None:
         if self.pace == pace:
@@ -159,13 +150,10 @@ class LockStep:
         self._answer('truth', stamp_to_ns(msg.header.stamp))
 
     def close(self) -> None:
-        """Stop the thread, destroy the nodes (the rig's physics with it), shut down."""
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        for node in list(self.executor.get_nodes()):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        self.executor.shutdown()
+        """Stop the thread, destroy the nodes (the rig's physics with it), shut down; what a
+        callback raised fails the test."""
+        self._background.close()
+        assert self._background.errors == [], self._background.errors
 
 
 @pytest.fixture

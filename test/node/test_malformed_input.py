@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import string
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 import pytest
-from conftest import spin_until
+from conftest import BackgroundExecutor, spin_until
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -139,40 +138,9 @@ def test_generated_messages_are_malformed() -> None:
                                  ('0x', '0y', '0z')))
 
 
-class Background:
-    """Nodes spun by an executor of their own on a thread of their own; what their callbacks
-    raise is kept (``errors``) for the test to fail on."""
-
-    def __init__(self, ctx: Any) -> None:
-        from rclpy.executors import SingleThreadedExecutor
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.errors: list[BaseException] = []
-        self._ctx = ctx
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._spin, name='background', daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self._ctx.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception as exc:  # noqa: BLE001 (reported by the test)
-                if self._ctx.ok():
-                    self.errors.append(exc)
-
-    def close(self) -> None:
-        """Stop the thread, destroy the nodes, shut the executor down."""
-        self._stop.set()
-        self._thread.join(timeout=5.0)
-        for node in list(self.executor.get_nodes()):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        self.executor.shutdown()
-
-
 @pytest.fixture
-def background(ros_context: Any) -> Iterator[Background]:
-    bg = Background(ros_context)
+def background(ros_context: Any) -> Iterator[BackgroundExecutor]:
+    bg = BackgroundExecutor(ros_context)
     try:
         yield bg
     finally:
@@ -180,7 +148,7 @@ def background(ros_context: Any) -> Iterator[Background]:
 
 
 def test_every_subscription_survives_malformed_messages(ros_context: Any, executor: Any,
-                                                        background: Background,
+                                                        background: BackgroundExecutor,
                                                         tmp_path: Path) -> None:
     # The loop in lock step on sim time (as his_experiment runs it): the rig steps on only
     # once the command of its newest sample is in, so the loop advances exactly as fast as
