@@ -3,9 +3,11 @@
 
 ``--graph rig``: ``sim_rig`` alone, its own process (default configuration, real time,
 200 Hz). ``--graph loop``: the whole loop, five processes (rig, two drivers, estimator,
-controller active), as ``bench_loop`` starts it. Another process floods one input as fast as
-it can up to ``--rate`` messages per second (default 20 000) for ``--seconds`` (default 10);
-this script's probe records every ``actuator/state`` sample (reliable, deep queue), the
+controller active), as ``bench_loop`` starts it; ``--graph composed``: the same five nodes in
+one ``control_loop`` process (one DDS participant, one executor). Another process floods one
+input as fast as it can up to ``--rate`` messages per second (default 20 000) for
+``--seconds`` (default 10); this script's probe records every ``actuator/state`` sample
+(reliable, deep queue), the
 commands' sources (``actuator/speed_cmd/source``: the sample each command was made from)
 and ``/diagnostics``. Per kind of flood: the rig's samples stamped inside the flood window
 per second against the nominal rate (goal: at least 95 %), the longest gap between two
@@ -24,6 +26,7 @@ names lack his_motor), ``future_command`` (200 rad/s stamped 20 s ahead), and wi
     .venv/bin/python bench/bench_flood.py --quick          # rig, 2 s floods, 5 000 msg/s
     .venv/bin/python bench/bench_flood.py                  # rig, 10 s floods, 20 000 msg/s
     .venv/bin/python bench/bench_flood.py --graph loop     # the loop, every kind
+    .venv/bin/python bench/bench_flood.py --graph composed --nice 19   # control_loop
     .venv/bin/python bench/bench_flood.py --kinds nan_command --rate 40000
 """
 from __future__ import annotations
@@ -131,6 +134,8 @@ def start_graph(graph: Any, which: str, work: Path, executor_kind: str | None) -
         **{n: {'ros__parameters': dict(common)} for n in SUITE},
         'lqr_controller': {'ros__parameters': {**common, 'autostart': True, 'mode': 'active',
                                                'publish_command_source': True}}}))
+    if which == 'composed':
+        return {'control_loop': graph.start('control_loop', params_files=[params])}
     procs = {}
     for name in SUITE:
         exe = 'lvdt_driver' if name.startswith('lvdt') else name
@@ -183,7 +188,7 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
     # would otherwise be flooded too): the estimator's covariance (one per estimate) and the
     # right driver's displacements (the left one's unless that topic is the one flooded).
     outputs: dict[str, list[int]] = {'estimates': [], 'lvdt_right': [], 'lvdt_left': []}
-    if which == 'loop':
+    if which != 'rig':
         from geometry_msgs.msg import PointStamped
         from std_msgs.msg import Float64MultiArray
 
@@ -210,7 +215,7 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
             procs = start_graph(graph, which, work, executor_kind)
             deadline = time.monotonic() + 60.0
             while len(stamps) < 200 or 'sim_rig: rig' not in diag or \
-                    (which == 'loop' and (len(sources) < 200 or len(diag) < 5)):
+                    (which != 'rig' and (len(sources) < 200 or len(diag) < 5)):
                 dead = [n for n, pr in procs.items() if not pr.alive()]
                 if time.monotonic() > deadline or dead:
                     raise RuntimeError(f'{which} did not start: {dead}')
@@ -261,12 +266,12 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
     refused = sum(counter(st, k) for st in diag for k in REFUSED_KEYS)
 
     def rate(name: str) -> float:
-        if which != 'loop' or (name == 'lvdt_left' and kind == 'nan_displacement'):
+        if which == 'rig' or (name == 'lvdt_left' and kind == 'nan_displacement'):
             return math.nan
         return len({s for s in outputs[name] if t0 <= s < t1}) / span_s
     return {'samples_per_s': inside.size / span_s,
             'percent': 100.0 * inside.size / span_s / NOMINAL_HZ,
-            'commanded_per_s': commanded / span_s if which == 'loop' else math.nan,
+            'commanded_per_s': commanded / span_s if which != 'rig' else math.nan,
             'estimates_per_s': rate('estimates'), 'left_per_s': rate('lvdt_left'),
             'right_per_s': rate('lvdt_right'),
             'max_gap_ms': float(np.max(gaps)), 'overruns': counter('sim_rig: rig', 'overruns'),
@@ -278,7 +283,7 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--quick', action='store_true', help='rig, 2 s floods of 5 000 msg/s')
-    parser.add_argument('--graph', choices=('rig', 'loop'), default='rig')
+    parser.add_argument('--graph', choices=('rig', 'loop', 'composed'), default='rig')
     parser.add_argument('--rate', type=float, default=20000.0, help='flood messages/s')
     parser.add_argument('--seconds', type=float, default=10.0, help='flood duration')
     parser.add_argument('--kinds', default=None, help='comma-separated (default: all for '
