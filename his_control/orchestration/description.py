@@ -1,0 +1,106 @@
+"""The one description of the node graph: each node's name, executable, config file and fixed
+parameters, the loop's five nodes, and the parameters that put a graph on the rig's clock.
+
+Everything that starts nodes as processes (``his_experiment``, ``control_loop``, the soak and
+loop benchmarks, the end-to-end tests) starts them from here, so a node is configured the same
+way everywhere::
+
+    with Graph(domain, logs) as graph:
+        start_loop(graph, common=SIM_TIME, rig=lockstep_rig(timeout_s=0.1),
+                   params={'lqr_controller': {'autostart': True, 'mode': 'active'}})
+
+Pure: no ROS import (a launch file can read it too).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Protocol, Sequence
+
+from his_control.resources import config_path
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: started as ``executable`` under ``name``."""
+
+    name: str
+    executable: str
+    #: its parameter file under config/ (node-keyed), or None
+    config: str | None
+    #: parameters that make this node what it is (e.g. a driver's side)
+    params: Mapping[str, object] = field(default_factory=dict)
+
+    def config_file(self) -> Path | None:
+        """Its parameter file (resolved as :func:`his_control.resources.config_path` does)."""
+        return None if self.config is None else config_path(self.config)
+
+
+NODES: dict[str, NodeSpec] = {spec.name: spec for spec in (
+    NodeSpec('sim_rig', 'sim_rig', 'sim_rig.yaml'),
+    NodeSpec('lvdt_left', 'lvdt_driver', 'lvdt_driver.yaml', {'side': 'left'}),
+    NodeSpec('lvdt_right', 'lvdt_driver', 'lvdt_driver.yaml', {'side': 'right'}),
+    NodeSpec('roll_estimator', 'roll_estimator', 'roll_estimator.yaml'),
+    NodeSpec('lqr_controller', 'lqr_controller', 'lqr_controller.yaml'),
+    NodeSpec('fvi_sweep', 'fvi_sweep', 'fvi_sweep.yaml'),
+    NodeSpec('mcap_recorder', 'mcap_recorder', None),
+    NodeSpec('bag_player', 'bag_player', None),
+)}
+
+#: The closed loop: the rig (or on the real rig, the hardware drivers), the two LVDT drivers,
+#: the estimator and the controller, in start order.
+LOOP: tuple[str, ...] = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
+                         'lqr_controller')
+
+#: Every node but the rig on the rig's clock (``/clock``).
+SIM_TIME: Mapping[str, object] = {'use_sim_time': True}
+
+
+def lockstep_rig(timeout_s: float, real_time_factor: float = 1.0) -> dict[str, object]:
+    """``sim_rig`` publishing ``/clock`` and waiting for each sample's command (at most
+    ``timeout_s`` of real time), at most ``real_time_factor`` times real time."""
+    return {'publish_clock': True, 'lockstep': True, 'real_time_factor': real_time_factor,
+            'lockstep_timeout_s': timeout_s}
+
+
+class _Graph(Protocol):
+    def start(self, exe: str, name: str | None = None,
+              params_files: Sequence[str | Path] = (),
+              params: Mapping[str, object] | None = None,
+              remaps: Mapping[str, str] | None = None,
+              namespace: str | None = None) -> Any: ...
+
+
+def start_node(graph: _Graph, name: str, params: Mapping[str, object] | None = None,
+               params_files: Sequence[str | Path] = (),
+               remaps: Mapping[str, str] | None = None) -> Any:
+    """Start the node ``name`` of :data:`NODES` on ``graph``: its config file, then
+    ``params_files``, its fixed parameters, then ``params``; the graph's process handle."""
+    spec = NODES[name]
+    own = spec.config_file()
+    return graph.start(spec.executable, name=None if spec.name == spec.executable else spec.name,
+                       params_files=[*([own] if own is not None else []), *params_files],
+                       params={**spec.params, **(params or {})}, remaps=remaps)
+
+
+def start_loop(graph: _Graph, common: Mapping[str, object] | None = None,
+               rig: Mapping[str, object] | None = None,
+               params: Mapping[str, Mapping[str, object]] | None = None,
+               names: Sequence[str] = LOOP,
+               params_files: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """Start ``names`` (default the whole loop) in order; {name: process handle}.
+
+    ``common`` goes to every node but ``sim_rig`` (e.g. :data:`SIM_TIME`), ``rig`` to
+    ``sim_rig`` only (e.g. :func:`lockstep_rig`), ``params[name]`` to that node last;
+    ``params_files`` (node-keyed YAML) after each node's own file.
+    """
+    unknown = [n for n in names if n not in NODES]
+    if unknown:
+        raise KeyError(f'not a node of the graph: {", ".join(unknown)}')
+    procs = {}
+    for name in names:
+        base = rig if name == 'sim_rig' else common
+        procs[name] = start_node(graph, name, params={**(base or {}),
+                                                      **((params or {}).get(name) or {})},
+                                 params_files=params_files)
+    return procs
