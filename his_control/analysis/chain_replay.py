@@ -28,9 +28,9 @@ import numpy as np
 from his_control.core.closed_loop import ChainParams, ControlChain
 from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import HisControlError
-from his_control.core.estimator import RollEstimate, RollEstimatorParams
+from his_control.core.estimation import RollEstimate, RollEstimatorParams
 from his_control.core.lti import FloatArray, TransferFunction
-from his_control.core.lvdt_driver import LvdtDriverParams
+from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model, model_from_text
 from his_control.core.params import flat_fields, from_flat, load_node_yaml
 from his_control.recording.bag_reader import Bag, BagDecodeError

@@ -44,7 +44,7 @@ from his_control.analysis.chain_replay import TOPICS as REPLAY_TOPICS
 from his_control.analysis.chain_replay import replay_chain
 from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core.errors import HisControlError
-from his_control.core.lvdt import roll_from_displacements
+from his_control.core.lvdt.geometry import roll_from_displacements
 from his_control.core.metrics import ResponseMetrics, response_metrics
 from his_control.recording.bag_reader import Bag, BagDecodeError, BagReadError, read_bag
 

@@ -18,10 +18,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from his_control.core.controller import Command, LqrController, LqrControllerParams
-from his_control.core.estimator import RollEstimate, RollEstimator, RollEstimatorParams
+from his_control.core.estimation import RollEstimate, RollEstimator, RollEstimatorParams
 from his_control.core.lqr import design_lqr
 from his_control.core.lti import FloatArray, TransferFunction
-from his_control.core.lvdt_driver import LvdtChecker, LvdtDriverParams
+from his_control.core.lvdt.checks import LvdtChecker
+from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.metrics import ResponseMetrics, response_metrics
 from his_control.core.rig import NS, RigSimulator, SimRigParams
 

@@ -48,10 +48,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.lvdt import LvdtSimParams, roll_from_displacements
+from his_control.core.lvdt.geometry import roll_from_displacements
 from his_control.core.params import Params, nested, param
 from his_control.core.rig import RigOutputs, RigSimulator
 from his_control.core.tf_fit import FitParams
+from his_control.sim.lvdt_sensor import LvdtSimParams
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]

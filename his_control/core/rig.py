@@ -30,10 +30,10 @@ from his_control.core.errors import ConfigError, SampleError
 from his_control.core.half_car import HalfCarParams, release_state, roll_moment_plant
 from his_control.core.lti import (FloatArray, StateSpace, TransferFunction, observability_form,
                                   ss_to_tf, step_peak, step_peak_ss, zoh)
-from his_control.core.lvdt import (LvdtFaultParams, LvdtSensorSim, LvdtSimParams,
-                                   displacements)
+from his_control.core.lvdt.geometry import displacements
 from his_control.core.params import Params, nested, param
 from his_control.core.stamp_gate import StampGate
+from his_control.sim.lvdt_sensor import LvdtFaultParams, LvdtSensorSim, LvdtSimParams
 
 NS = 1_000_000_000
 

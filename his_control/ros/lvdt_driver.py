@@ -11,7 +11,7 @@ Run once per sensor: ``lvdt_driver --ros-args -r __node:=lvdt_left -p side:=left
 Publishes ``lvdt/<side>/displacement`` (geometry_msgs/PointStamped, ``point.z`` in m, frame
 ``lvdt_<side>``, stamped with the sample time; never a NaN or faulted value) and
 ``/diagnostics`` at 1 Hz and at once when the fault state changes. The checks are
-:class:`his_control.core.lvdt_driver.LvdtChecker`.
+:class:`his_control.core.lvdt.checks.LvdtChecker`; the readers are in :mod:`his_control.io`.
 """
 from __future__ import annotations
 
@@ -23,11 +23,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from his_control.core.errors import ConfigError, MessageError, SampleError
-from his_control.core.lvdt_driver import (NS, IioReader, LvdtChecker, LvdtDriverParams,
-                                          RateMeter, SerialPortReader, diagnostic_summary,
-                                          resolve_side)
+from his_control.core.lvdt.checks import NS, LvdtChecker
+from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
+from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
 from his_control.core.params import to_flat
 from his_control.core.stamp_gate import StampGate
+from his_control.io.iio import IioReader
+from his_control.io.serial_daq import SerialPortReader
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, RefusalLog, check_finite, check_frame,
                                   diag_status, ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding

@@ -24,9 +24,9 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from his_control.core.controller import LqrControllerParams  # noqa: E402
 from his_control.core.errors import ConfigError  # noqa: E402
-from his_control.core.estimator import LIVE_PARAMS, RollEstimatorParams  # noqa: E402
+from his_control.core.estimation import LIVE_PARAMS, RollEstimatorParams  # noqa: E402
 from his_control.core.frf import FviParams  # noqa: E402
-from his_control.core.lvdt_driver import LvdtDriverParams  # noqa: E402
+from his_control.core.lvdt.params import LvdtDriverParams  # noqa: E402
 from his_control.core.params import (Params, _check_field, flat_fields,  # noqa: E402
                                      read_only_names)
 from his_control.core.rig import SimRigParams  # noqa: E402

@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
-from his_control.core.lvdt import displacements  # noqa: E402
+from his_control.core.lvdt.geometry import displacements  # noqa: E402
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, joint_state, ns_to_stamp,  # noqa: E402
                                   stamp_to_ns)
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402

@@ -14,11 +14,11 @@ from typing import Any
 import pytest
 
 from his_control.core.errors import ConfigError, HisControlError, ModelError
-from his_control.core.estimator import RollEstimator, RollEstimatorParams
+from his_control.core.estimation import RollEstimator, RollEstimatorParams
 from his_control.core.frf import FviParams, check_plan
 from his_control.core.lqr import LqrDesignParams, design_lqr
 from his_control.core.lti import TransferFunction
-from his_control.core.lvdt_driver import LvdtDriverParams
+from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat, load_node_yaml
 from his_control.core.rig import SimRigParams
@@ -316,7 +316,7 @@ def test_fvi_analyze_refuses_and_keeps_the_old_results(tmp_path: Path, args: lis
 ])
 def test_experiment_argument_errors(tmp_path: Path, args: list[str], word: str,
                                     capsys: pytest.CaptureFixture[str]) -> None:
-    from his_control.ros.experiment import main
+    from his_control.orchestration.experiment import main
     out = tmp_path / 'report'
     with pytest.raises(SystemExit) as exit_:
         main(args + ['--out', str(out)])

@@ -14,12 +14,12 @@ from filterpy.kalman import KalmanFilter
 from his_control.core.closed_loop import ChainParams, drop_result, simulate_drop
 from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.estimator import (NS, DisplacementPairer, PistonTrack, RollEstimate,
-                                        RollEstimator, RollEstimatorParams, RollKalmanFilter,
-                                        check_live_change, van_loan_q)
-from his_control.core.lti import TransferFunction, observability_form, zoh
-from his_control.core.lvdt import displacements
-from his_control.core.lvdt_driver import LvdtDriverParams
+from his_control.core.estimation import (NS, DisplacementPairer, PistonTrack, RollEstimate,
+                                         RollEstimator, RollEstimatorParams, RollKalmanFilter,
+                                         check_live_change)
+from his_control.core.lti import TransferFunction, observability_form, van_loan_q, zoh
+from his_control.core.lvdt.geometry import displacements
+from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
 from his_control.core.rig import RigSimulator, SimRigParams

@@ -10,12 +10,13 @@ import scipy.signal as sig
 
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lti import TransferFunction
-from his_control.core.lvdt import LvdtFaultParams, roll_from_displacements
+from his_control.core.lvdt.geometry import roll_from_displacements
 from his_control.core.metrics import response_metrics
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
 from his_control.core.rig import NS, RigSimulator, SimRigParams
 from his_control.resources import config_path
+from his_control.sim.lvdt_sensor import LvdtFaultParams
 
 
 @pytest.fixture
