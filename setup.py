@@ -17,7 +17,7 @@ NODES = {
     'control_loop': 'his_control.ros.control_loop:main',   # the loop's nodes in one process
 }
 TOOLS = {
-    'his_experiment': 'his_control.ros.experiment:entry',
+    'his_experiment': 'his_control.orchestration.experiment:entry',
     'his_lqr_design': 'his_control.analysis.lqr_design:main',
     'his_fvi_analyze': 'his_control.analysis.fvi_report:main',
     'his_drop_report': 'his_control.analysis.drop_report:main',

@@ -48,9 +48,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from procstat import cpu_seconds  # noqa: E402
 
+from his_control.orchestration.description import LOOP as SUITE  # noqa: E402
+
 RIG_KINDS = ('none', 'nan_command', 'nan_disturbance', 'malformed_command', 'future_command')
 KINDS = RIG_KINDS + ('bad_raw', 'nan_displacement', 'nan_estimate')
-SUITE = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller')
 NOMINAL_HZ = 200.0
 NS = 1_000_000_000
 
@@ -128,7 +129,7 @@ def start_graph(graph: Any, which: str, work: Path, executor_kind: str | None) -
         return {'sim_rig': graph.start('sim_rig', params=common)}
     import yaml
 
-    from his_control.resources import config_path
+    from his_control.orchestration.description import start_loop
     params = work / 'loop.yaml'
     params.write_text(yaml.safe_dump({
         **{n: {'ros__parameters': dict(common)} for n in SUITE},
@@ -136,13 +137,7 @@ def start_graph(graph: Any, which: str, work: Path, executor_kind: str | None) -
                                                'publish_command_source': True}}}))
     if which == 'composed':
         return {'control_loop': graph.start('control_loop', params_files=[params])}
-    procs = {}
-    for name in SUITE:
-        exe = 'lvdt_driver' if name.startswith('lvdt') else name
-        cfg = config_path('lvdt_driver.yaml' if exe == 'lvdt_driver' else f'{name}.yaml')
-        procs[name] = graph.start(exe, name=name if exe != name else None,
-                                  params_files=[cfg, params])
-    return procs
+    return start_loop(graph, names=SUITE, params_files=[params])
 
 
 #: /diagnostics counters of refused input, summed per status name.
@@ -160,7 +155,7 @@ def measure(kind: str, rate: float, seconds: float, work: Path, which: str,
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState, TimeReference
 
-    from his_control.ros.graph import Graph, free_domain_id
+    from his_control.orchestration.graph import Graph, free_domain_id
     from his_control.ros.msgs import stamp_to_ns
     from his_control.ros.runner import make_executor
 

@@ -44,7 +44,9 @@ from rclpy.context import Context
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, TimeReference
 
-from his_control.ros.graph import Graph, NodeProcess, free_domain_id
+from his_control.orchestration.description import LOOP as SUITE
+from his_control.orchestration.description import NODES
+from his_control.orchestration.graph import Graph, NodeProcess, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
 from his_control.ros.runner import make_executor
 
@@ -58,7 +60,6 @@ BEFORE_REF = 'd33336d3f5615d19cb1999f2576ef44c4be1d1e7'
 VARIANTS = ('baseline', 'baseline-events', 'before', 'after-single', 'after', 'composed')
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                        reliability=ReliabilityPolicy.RELIABLE)
-SUITE = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller')
 
 
 @dataclass
@@ -134,8 +135,7 @@ def start_variant(variant: str, rate: float, graph: Graph, work: Path,
         return {'control_loop': proc.popen.pid}
     pids = {}
     for name in SUITE:
-        exe = 'lvdt_driver' if name.startswith('lvdt') else name
-        cfg = 'lvdt_driver.yaml' if name.startswith('lvdt') else f'{name}.yaml'
+        exe, cfg = NODES[name].executable, str(NODES[name].config)
         proc = graph.start(exe, name=name if exe != name else None,
                            params_files=[_config(variant, work, before_ref, cfg), params])
         pids[name] = proc.popen.pid

@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 
 from his_control.analysis.drop_report import analyse
 from his_control.recording.bag_reader import read_bag
-from his_control.ros.graph import Graph, free_domain_id
+from his_control.orchestration.graph import Graph, free_domain_id
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from procstat import cpu_seconds  # noqa: E402

@@ -741,8 +741,8 @@ def rig_params(sim_time: bool) -> dict[str, object]:
     """sim_rig's parameters besides its config file: sim time in lock step, or none."""
     if not sim_time:
         return {}
-    return {'publish_clock': True, 'lockstep': True, 'real_time_factor': 1.0,
-            'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S, 'executor': 'single'}
+    from his_control.orchestration.description import lockstep_rig
+    return {**lockstep_rig(LOCKSTEP_TIMEOUT_S), 'executor': 'single'}
 
 
 def node_params(sim_time: bool) -> dict[str, object]:
@@ -760,21 +760,10 @@ def start_loop(graph: Any, bag: Path, sim_time: bool = False) -> dict[str, Any]:
     (``dropped_before_clock``), and until its commands come the lock-stepped rig steps (and
     publishes ``/clock``) only once every ``lockstep_timeout_s``.
     """
-    from his_control.resources import config_path
-    common = node_params(sim_time)
-    procs = {}
-    procs['sim_rig'] = graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
-                                   params=rig_params(sim_time))
-    for side in ('left', 'right'):
-        procs[f'lvdt_{side}'] = graph.start(
-            'lvdt_driver', name=f'lvdt_{side}', params_files=[config_path('lvdt_driver.yaml')],
-            params={**common, 'side': side})
-    procs['roll_estimator'] = graph.start('roll_estimator',
-                                          params_files=[config_path('roll_estimator.yaml')],
-                                          params=common)
-    procs['lqr_controller'] = graph.start(
-        'lqr_controller', params_files=[config_path('lqr_controller.yaml')],
-        params={**common, 'autostart': True, 'mode': 'active', 'design.preset': 'moderate'})
+    from his_control.orchestration import description
+    procs = description.start_loop(
+        graph, common=node_params(sim_time), rig=rig_params(sim_time), params={
+            'lqr_controller': {'autostart': True, 'mode': 'active', 'design.preset': 'moderate'}})
     if not sim_time:
         procs['mcap_recorder'] = start_recorder(graph, bag, sim_time)
     return procs
@@ -848,7 +837,7 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
     import rclpy
     from rclpy.context import Context
     from his_control.domains import claim_domain
-    from his_control.ros.graph import Graph
+    from his_control.orchestration.graph import Graph
 
     bag_path = work / 'bag'
     claim = claim_domain()

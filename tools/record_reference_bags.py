@@ -2,7 +2,7 @@
 """Regenerate the reference bags: drop tests of ``sim_rig`` with the whole chain running.
 
 Each bag is recorded by the ``mcap_recorder`` node from the full graph of
-:func:`his_control.ros.experiment.start_graph` (``sim_rig`` with ``publish_clock`` and
+:func:`his_control.orchestration.experiment.start_graph` (``sim_rig`` with ``publish_clock`` and
 ``lockstep``, ``real_time_factor`` 4 by default; ``lvdt_left``, ``lvdt_right``,
 ``roll_estimator``, ``lqr_controller``), every node its own process on a claimed domain. In
 lockstep the rig waits for each sample's command, so a run is deterministic up to noise and
@@ -33,10 +33,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from his_control.recording.bag_reader import Bag, read_bag
-from his_control.ros.experiment import start_graph
-from his_control.ros.graph import Graph, free_domain_id
+from his_control.orchestration.experiment import start_graph
+from his_control.orchestration.graph import Graph, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
-from his_control.ros.operator import GraphOperator, StageError
+from his_control.orchestration.operator import GraphOperator, StageError
 
 ROOT = Path(__file__).resolve().parent.parent
 #: What a drop report, a replay into lvdt_driver and an offline replay of the chain

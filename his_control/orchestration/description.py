@@ -63,6 +63,15 @@ def lockstep_rig(timeout_s: float, real_time_factor: float = 1.0) -> dict[str, o
             'lockstep_timeout_s': timeout_s}
 
 
+def param_text(value: object) -> str:
+    """A ``-p name:=value`` value: rcl parses it as YAML, so strings are quoted."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    return repr(value)
+
+
 class _Graph(Protocol):
     def start(self, exe: str, name: str | None = None,
               params_files: Sequence[str | Path] = (),

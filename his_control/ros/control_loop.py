@@ -22,6 +22,8 @@ from typing import Callable
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
+from his_control.orchestration.description import LOOP, param_text
+from his_control.orchestration.description import NODES as GRAPH_NODES
 from his_control.resources import config_path
 from his_control.ros.lqr_controller import LqrControllerNode
 from his_control.ros.lvdt_driver import LvdtDriverNode
@@ -29,14 +31,13 @@ from his_control.ros.roll_estimator import RollEstimatorNode
 from his_control.ros.runner import DEFAULT_EXECUTOR, EXECUTORS, run_nodes
 from his_control.ros.sim_rig import SimRigNode
 
-#: node name -> (class, its config file); the drivers are renamed from ``lvdt_driver``.
+_CLASSES: dict[str, Callable[..., Node]] = {
+    'sim_rig': SimRigNode, 'lvdt_left': LvdtDriverNode, 'lvdt_right': LvdtDriverNode,
+    'roll_estimator': RollEstimatorNode, 'lqr_controller': LqrControllerNode}
+#: node name -> (class, its config file), in the graph description's order; the drivers are
+#: renamed from ``lvdt_driver``.
 NODES: dict[str, tuple[Callable[..., Node], str]] = {
-    'sim_rig': (SimRigNode, 'sim_rig.yaml'),
-    'lvdt_left': (LvdtDriverNode, 'lvdt_driver.yaml'),
-    'lvdt_right': (LvdtDriverNode, 'lvdt_driver.yaml'),
-    'roll_estimator': (RollEstimatorNode, 'roll_estimator.yaml'),
-    'lqr_controller': (LqrControllerNode, 'lqr_controller.yaml'),
-}
+    name: (_CLASSES[name], str(GRAPH_NODES[name].config)) for name in LOOP}
 
 
 def user_ros_args(argv: list[str]) -> list[str]:
@@ -58,8 +59,10 @@ def factories(names: list[str], ros_args: list[str]) -> list[Callable[[], Node]]
     out = []
     for name in names:
         cls, yaml_name = NODES[name]
+        fixed = [arg for key, value in GRAPH_NODES[name].params.items()
+                 for arg in ('-p', f'{key}:={param_text(value)}')]
         cli = ['--ros-args', '--params-file', str(config_path(yaml_name)),
-               '-r', f'__node:={name}', *ros_args]
+               '-r', f'__node:={name}', *fixed, *ros_args]
         out.append(partial(cls, cli_args=cli, use_global_arguments=False))
     return out
 

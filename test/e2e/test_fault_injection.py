@@ -55,7 +55,9 @@ from his_control.core.params import load_node_yaml  # noqa: E402
 from his_control.domains import claim_domain  # noqa: E402
 from his_control.recording.bag_reader import Bag, read_bag, recover_bag  # noqa: E402
 from his_control.resources import config_path  # noqa: E402
-from his_control.ros.graph import Graph, NodeProcess  # noqa: E402
+from his_control.orchestration.description import (SIM_TIME, lockstep_rig,  # noqa: E402
+                                                   start_node)
+from his_control.orchestration.graph import Graph, NodeProcess  # noqa: E402
 from his_control.ros.msgs import SENSOR_QOS, stamp_to_ns  # noqa: E402
 
 NS = 1_000_000_000
@@ -78,7 +80,7 @@ LOCKSTEP_TIMEOUT_S = 0.1
 #: the probe, outside the lock step, hears about 7 messages a sample and must keep up.
 RTF = 1.0
 #: Every node on the rig's clock.
-SIM = {'use_sim_time': True}
+SIM = SIM_TIME
 #: Wall time the rig's time may stand still before a wait fails (s).
 STALL_S = 60.0
 DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
@@ -389,19 +391,15 @@ class Loop:
     # --- nodes ----------------------------------------------------------------------------
     def start_drivers(self, inject: bool = False) -> None:
         for side in ('left', 'right'):
-            self.graph.start('lvdt_driver', name=f'lvdt_{side}',
-                             params_files=[config_path('lvdt_driver.yaml')],
-                             params={**SIM, 'side': side},
-                             remaps={f'lvdt/{side}/raw': f'inject/{side}/raw'} if inject
-                             else None)
+            start_node(self.graph, f'lvdt_{side}', params=SIM,
+                       remaps={f'lvdt/{side}/raw': f'inject/{side}/raw'} if inject else None)
 
     def start_estimator(self) -> None:
-        self.graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
-                         params=SIM)
+        start_node(self.graph, 'roll_estimator', params=SIM)
 
     def start_controller(self) -> None:
-        self.graph.start('lqr_controller', params_files=[config_path('lqr_controller.yaml')],
-                         params={**SIM, 'autostart': True, 'mode': 'active'})
+        start_node(self.graph, 'lqr_controller',
+                   params={**SIM, 'autostart': True, 'mode': 'active'})
 
     def kill(self, which: str | NodeProcess) -> tuple[int, int]:
         """SIGKILL a node's process group; forget it. The rig's time at the kill (ns): a lower
@@ -418,7 +416,7 @@ class Loop:
                        **params: object) -> NodeProcess:
         """An mcap_recorder process on ``topics``; returns once it records all of them (or
         the first ``present``: the others have no publisher yet)."""
-        proc = self.graph.start('mcap_recorder', params={
+        proc = start_node(self.graph, 'mcap_recorder', params={
             **SIM, 'topics': ','.join(topics), 'output': str(folder), 'discovery_period_s': 0.25,
             'record_node_parameters': False, **params})
         since = time.monotonic()
@@ -497,9 +495,7 @@ def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
             with Graph(claim.domain_id, tmp_path_factory.mktemp('fault_graph_logs'),
                        env=env) as graph:
                 t0 = time.monotonic()
-                graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')], params={
-                    'publish_clock': True, 'lockstep': True, 'real_time_factor': RTF,
-                    'lockstep_timeout_s': LOCKSTEP_TIMEOUT_S})
+                start_node(graph, 'sim_rig', params=lockstep_rig(LOCKSTEP_TIMEOUT_S, RTF))
                 probe = Probe(ctx, executor)
                 lp = Loop(graph, executor, probe)
                 lp.start_drivers()
@@ -1047,7 +1043,7 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     topics = ('sim/truth', '/diagnostics', 'disturbance/roll_moment', 'fvi/progress')
     rec = rig.start_recorder(tmp_path / 'bag', topics, present=2)
     rx0, t0 = time.monotonic(), rig.now_ns()
-    proc = rig.graph.start('fvi_sweep', params_files=[config_path('fvi_sweep.yaml')], params={
+    proc = start_node(rig.graph, 'fvi_sweep', params={
         **SIM, 'autostart': True, 'excitation': 'stepped', 'count': 1, 'f_min_hz': 2.1,
         'f_max_hz': 2.1, 'amplitude_nm': amplitude, 'roll_limit_deg': limit_deg,
         'abort_ramp_s': ramp_s, 'ramp_max_s': 1.0, 'settle_min_s': 2.0,

@@ -35,15 +35,15 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from his_control.core.params import load_node_yaml  # noqa: E402
 from his_control.resources import config_path  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.description import (LOOP, SIM_TIME, lockstep_rig,  # noqa: E402
+                                                   start_loop)
+from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, joint_state, stamp_to_ns  # noqa: E402
 
 NS = 1_000_000_000
 #: Wall time the graph may stand still (no sample answered) before a wait fails.
 STALL_S = 30.0
-SIM_TIME = {'use_sim_time': True}
-RIG = {'publish_clock': True, 'lockstep': True, 'real_time_factor': 2.0,
-       'lockstep_timeout_s': 2.0}
+RIG = lockstep_rig(2.0, 2.0)
 
 
 def _numbers(msg: Any) -> list[float]:
@@ -131,12 +131,7 @@ def test_estimate_follows_the_rig_and_a_sensor_fault_flags_it(domain: Any, ros_c
     # The probe first: the rig's first samples find it listening.
     probe = Probe(ros_context, executor)
     with Graph(domain.domain_id, tmp_path / 'logs') as graph:
-        graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')], params=RIG)
-        for side in ('left', 'right'):
-            graph.start('lvdt_driver', name=f'lvdt_{side}',
-                        params_files=[config_path('lvdt_driver.yaml')], params=SIM_TIME)
-        graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
-                    params=SIM_TIME)
+        start_loop(graph, common=SIM_TIME, rig=RIG, names=LOOP[:4])
 
         def until(what: str, predicate: Callable[[], bool], timeout_s: float = 60.0) -> None:
             """An event: a reply, a flag (generous: it is not a speed limit)."""

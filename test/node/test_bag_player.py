@@ -20,7 +20,7 @@ from his_control.analysis.drop_report import analyse  # noqa: E402
 from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.recording.bag_reader import read_bag  # noqa: E402
 from his_control.ros.bag_player import BagPlayerNode  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import CLOCK_QOS, STATE_QOS, stamp_to_ns  # noqa: E402
 
 STEP = Path(__file__).resolve().parents[2] / 'bags' / 'reference' / 'passive_step'

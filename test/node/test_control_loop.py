@@ -18,7 +18,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState, TimeReference  # noqa: E402
 
 from his_control.ros import control_loop  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import stamp_to_ns  # noqa: E402
 from his_control.ros.runner import make_executor  # noqa: E402
 

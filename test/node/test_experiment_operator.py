@@ -14,8 +14,8 @@ rclpy = pytest.importorskip('rclpy')
 
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from his_control.ros.experiment import Operator  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.experiment import Operator  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import STREAM_QOS, joint_state  # noqa: E402
 
 TRUTH = ['roll', 'his_piston', 'his_motor', 'roll_actuator', 'lvdt_left', 'lvdt_right', 'drop']

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.recording.bag_reader import read_bag, recover_bag  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.mcap_recorder import McapRecorderNode  # noqa: E402
 from his_control.ros.msgs import SENSOR_QOS, STATE_QOS  # noqa: E402
 

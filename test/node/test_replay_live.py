@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from his_control.recording.bag_reader import read_bag  # noqa: E402
 from his_control.resources import config_path  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import stamp_to_ns  # noqa: E402
 
 STEP = Path(__file__).resolve().parents[2] / 'bags' / 'reference' / 'passive_step'

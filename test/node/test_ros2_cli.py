@@ -31,7 +31,7 @@ rclpy = pytest.importorskip('rclpy')
 from rcl_interfaces.srv import ListParameters  # noqa: E402
 
 from his_control.domains import claim_domain  # noqa: E402
-from his_control.ros.graph import Graph  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLS = ROOT.parent / 'shared' / 'ros2-tools'

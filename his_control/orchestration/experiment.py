@@ -37,10 +37,10 @@ from his_control.analysis.experiment_report import DropRun, Identification, writ
 from his_control.analysis.output_dir import OutputDirError, make_output_dir, plan_output_dir
 from his_control.core.model_io import load_model
 from his_control.core.closed_loop import DropTrace
-from his_control.resources import config_path
 from his_control.domains import claim_domain
-from his_control.ros.graph import Graph
-from his_control.ros.operator import GraphOperator, StageError
+from his_control.orchestration.description import lockstep_rig, start_loop, start_node
+from his_control.orchestration.graph import Graph
+from his_control.orchestration.operator import GraphOperator, StageError
 from his_control.core.errors import MessageError
 from his_control.ros.msgs import RefusalLog, joint_value, joint_values, stamp_to_ns
 
@@ -146,17 +146,11 @@ def start_graph(graph: Graph, rtf: float) -> None:
     common = {'use_sim_time': sim_time, **_sim_executor(rtf)}
     # In sim time the rig runs in lock step with the controller: it waits for the command of
     # each sample, so the graph's latency does not grow with the speed-up.
-    graph.start('sim_rig', params_files=[config_path('sim_rig.yaml')],
-                params={'publish_clock': sim_time, 'real_time_factor': rtf,
-                        'lockstep': sim_time, 'lockstep_timeout_s': 2.0,
-                        **_sim_executor(rtf)})
-    for side in ('left', 'right'):
-        graph.start('lvdt_driver', name=f'lvdt_{side}',
-                    params_files=[config_path('lvdt_driver.yaml')],
-                    params={**common, 'side': side})
+    rig = lockstep_rig(2.0, rtf) if sim_time else {}
+    start_loop(graph, common=common, rig={**rig, **_sim_executor(rtf)},
+               names=('sim_rig', 'lvdt_left', 'lvdt_right'))
     start_estimator(graph, rtf, None)
-    graph.start('lqr_controller', params_files=[config_path('lqr_controller.yaml')],
-                params={**common, 'autostart': True, 'mode': 'passive'})
+    start_node(graph, 'lqr_controller', params={**common, 'autostart': True, 'mode': 'passive'})
 
 
 def _sim_executor(rtf: float) -> dict[str, object]:
@@ -172,15 +166,14 @@ def start_estimator(graph: Graph, rtf: float, model_file: str | None) -> None:
     params: dict[str, object] = {'use_sim_time': rtf != 1.0, **_sim_executor(rtf)}
     if model_file is not None:
         params['model_file'] = model_file
-    graph.start('roll_estimator', params_files=[config_path('roll_estimator.yaml')],
-                params=params)
+    start_node(graph, 'roll_estimator', params=params)
 
 
 def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: float,
             num_order: int, den_order: int) -> Path:
     """One multisine sweep with ``fvi_sweep`` (its own process); its result folder."""
     op.fvi.clear()
-    proc = op.graph.start('fvi_sweep', params_files=[config_path('fvi_sweep.yaml')], params={
+    proc = start_node(op.graph, 'fvi_sweep', params={
         'use_sim_time': rtf != 1.0, 'autostart': True, 'excitation': 'multisine',
         'count': args.fvi_lines, 'f_min_hz': args.fvi_fmin, 'f_max_hz': 10.0,
         'measure_periods': args.fvi_periods, 'settle_min_s': args.fvi_settle,

@@ -15,7 +15,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
-from his_control.ros.graph import Graph
+from his_control.orchestration.graph import Graph
 
 
 class StageError(RuntimeError):

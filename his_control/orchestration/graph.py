@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import IO, Mapping, Sequence
 
 from his_control.domains import DomainClaim, claim_domain
+from his_control.orchestration.description import param_text
 
 
 @dataclass
@@ -84,7 +85,7 @@ class Graph:
         for pf in params_files:
             cmd += ['--params-file', str(pf)]
         for key, value in (params or {}).items():
-            cmd += ['-p', f'{key}:={_param_text(value)}']
+            cmd += ['-p', f'{key}:={param_text(value)}']
         for src, dst in (remaps or {}).items():
             cmd += ['-r', f'{src}:={dst}']
         log_path = self.log_dir / f'{node_name}.log'
@@ -136,15 +137,6 @@ class Graph:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def _param_text(value: object) -> str:
-    """A ``-p name:=value`` value: rcl parses it as YAML, so strings are quoted."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, str):
-        return "'" + value.replace("'", "''") + "'"
-    return repr(value)
 
 
 _HELD: list[DomainClaim] = []
