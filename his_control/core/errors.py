@@ -20,3 +20,8 @@ class SampleError(HisControlError, ValueError):
 class MessageError(HisControlError, ValueError):
     """A received message is malformed: joint names missing or duplicated, arrays whose
     lengths do not match the names, empty arrays, non-finite values, a wrong frame."""
+
+
+class SchemaError(HisControlError):
+    """A message type's definition or class cannot be found or parsed; the message says
+    which."""

@@ -37,11 +37,6 @@ PRESETS: dict[str, tuple[float, float, float, float]] = {
     'moderate': (1.0, 1.0, 1e3, 1e5),
     'aggressive': (1.0, 1.0, 1e3, 1e7),
 }
-#: The paper's reported gains (eq. 8 and 10), for comparison only.
-PAPER_GAINS: dict[str, tuple[float, ...]] = {
-    'moderate': (11.29, 26.17, 31.95, 316.22),
-    'aggressive': (23.72, 91.81, 191.43, 3162.27),
-}
 #: design units -> (piston scale per m, roll scale per rad, moment scale per N·m)
 DESIGN_UNITS: dict[str, tuple[float, float, float]] = {
     'paper': (1000.0, 180.0 / math.pi, 1e-3),

@@ -26,7 +26,6 @@ written before the kill is complete and readable (chunks are written when they r
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from dataclasses import dataclass, field
@@ -417,8 +416,3 @@ class BagWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def replace_context(context: BagContext, **changes: Any) -> BagContext:
-    """A copy of ``context`` with some fields changed."""
-    return dataclasses.replace(context, **changes)

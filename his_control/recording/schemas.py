@@ -30,7 +30,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from his_control.core.errors import HisControlError
+from his_control.core.errors import SchemaError
 
 SEPARATOR = '=' * 80
 PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
@@ -38,10 +38,6 @@ PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'u
 _NAME = r'[A-Za-z][A-Za-z0-9_]*'
 _TYPE_RE = re.compile(rf'^({_NAME})/(?:({_NAME})/)?({_NAME})$')
 _MAX_DEPTH = 50
-
-
-class SchemaError(HisControlError):
-    """A message type's definition cannot be found or parsed; the message says which."""
 
 
 def share_dirs(extra: Sequence[str | os.PathLike[str]] = ()) -> list[Path]:

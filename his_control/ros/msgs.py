@@ -22,8 +22,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from sensor_msgs.msg import JointState
 
-from his_control.core.errors import MessageError
-from his_control.recording.schemas import SchemaError
+from his_control.core.errors import MessageError, SchemaError
 
 NS = 1_000_000_000
 
