@@ -3,7 +3,7 @@
 
 Core only, no ROS: ``RigSimulator`` with ``SimRigParams()`` (the paper's T0, the default LVDT
 noise, 0.01 V per sensor = 0.008 deg of roll per sample), the roll computed from the LVDT
-voltages, :class:`his_control.core.frf.FviSession` and the default fit (1 zero, 2 poles,
+voltages, :class:`his_control.core.fvi.FviSession` and the default fit (1 zero, 2 poles,
 weights 1/u). Both excitations use the default band (0.1-10 Hz), 20 frequencies or lines and
 the same peak roll moment (5 N·m: the sine amplitude of each step, the multisine's peak).
 
@@ -28,11 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from his_control.analysis.fvi_report import coefficient_errors, fit_points
-from his_control.core.frf import FviParams, FviSession, run_on_rig
+from his_control.core.fvi import FviParams, FviSession
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
+from his_control.sim.fvi_harness import run_on_rig
+from his_control.sim.rig import RigOutputs, RigSimulator, SimRigParams
 
 TOLERANCE_PCT = 1.0
 COEFS = ('b1', 'b0', 'a1', 'a0')

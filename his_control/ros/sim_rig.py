@@ -4,7 +4,7 @@ Subscribes ``actuator/speed_cmd`` (JointState, his_motor velocity, rad/s) and
 ``disturbance/roll_moment`` (WrenchStamped, torque.x, N·m). Publishes the raw LVDT voltages,
 the actuator state, circuit pressures, ground truth under ``sim/``, ``/diagnostics`` and, when
 ``publish_clock`` is set, ``/clock`` from its own sim time. Services ``~/drop_test`` and
-``~/reset`` (std_srvs/Trigger). The physics is :class:`his_control.core.rig.RigSimulator`.
+``~/reset`` (std_srvs/Trigger). The physics is :class:`his_control.sim.rig.RigSimulator`.
 """
 from __future__ import annotations
 
@@ -24,7 +24,6 @@ from std_srvs.srv import Trigger
 from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.model_io import load_model
 from his_control.core.params import to_flat
-from his_control.core.rig import NS, RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
 from his_control.ros.intake import PolledInputs
 from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog,
@@ -32,6 +31,7 @@ from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, 
                                   stamp_to_ns, torque_x)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
+from his_control.sim.rig import NS, RigOutputs, RigSimulator, SimRigParams
 
 #: Parameters that may change while running; the rest need a restart.
 _LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')

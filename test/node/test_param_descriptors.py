@@ -25,15 +25,13 @@ from rclpy.parameter import Parameter  # noqa: E402
 from his_control.core.controller import LqrControllerParams  # noqa: E402
 from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.core.estimation import LIVE_PARAMS, RollEstimatorParams  # noqa: E402
-from his_control.core.frf import FviParams  # noqa: E402
 from his_control.core.lvdt.params import LvdtDriverParams  # noqa: E402
 from his_control.core.params import (Params, _check_field, flat_fields,  # noqa: E402
                                      read_only_names)
-from his_control.core.rig import SimRigParams  # noqa: E402
 from his_control.recording.params import PlayerParams, RecorderParams  # noqa: E402
 from his_control.ros import lvdt_driver, sim_rig  # noqa: E402
 from his_control.ros.bag_player import BagPlayerNode  # noqa: E402
-from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
+from his_control.ros.fvi_sweep import FviSweepNode, FviSweepParams  # noqa: E402
 from his_control.ros.lqr_controller import LqrControllerNode  # noqa: E402
 from his_control.ros.lvdt_driver import LvdtDriverNode  # noqa: E402
 from his_control.ros.mcap_recorder import McapRecorderNode  # noqa: E402
@@ -41,6 +39,7 @@ from his_control.ros.params import descriptors  # noqa: E402
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402
 from his_control.ros.runner import declare_executor  # noqa: E402
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
+from his_control.sim.rig import SimRigParams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 BAG = ROOT / 'bags' / 'reference' / 'passive_step'
@@ -48,7 +47,7 @@ BAG = ROOT / 'bags' / 'reference' / 'passive_step'
 PARAMS: dict[str, type[Params]] = {
     'sim_rig': SimRigParams, 'lvdt_driver': LvdtDriverParams,
     'roll_estimator': RollEstimatorParams, 'lqr_controller': LqrControllerParams,
-    'fvi_sweep': FviParams, 'mcap_recorder': RecorderParams, 'bag_player': PlayerParams}
+    'fvi_sweep': FviSweepParams, 'mcap_recorder': RecorderParams, 'bag_player': PlayerParams}
 
 
 # --- the dataclasses ----------------------------------------------------------------------
@@ -119,7 +118,7 @@ def test_read_only_marks_cover_the_nodes_start_only_rules() -> None:
     assert {'side', 'iio.channel'} <= driver <= read_only_names(LvdtDriverParams)
     estimator = {n for n in flat_fields(RollEstimatorParams) if n not in LIVE_PARAMS}
     assert 'model_file' in estimator and estimator <= read_only_names(RollEstimatorParams)
-    assert 'autostart' in read_only_names(FviParams)
+    assert 'autostart' in read_only_names(FviSweepParams)
     assert read_only_names(PlayerParams) == set(flat_fields(PlayerParams))
 
 

@@ -15,16 +15,17 @@ import pytest
 
 from his_control.core.errors import ConfigError, HisControlError, ModelError
 from his_control.core.estimation import RollEstimator, RollEstimatorParams
-from his_control.core.frf import FviParams, check_plan
+from his_control.core.fvi import FviParams, check_plan
 from his_control.core.lqr import LqrDesignParams, design_lqr
 from his_control.core.lti import TransferFunction
 from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat, load_node_yaml
-from his_control.core.rig import SimRigParams
 from his_control.recording.bag_reader import BagReadError, read_bag, recover_bag
 from his_control.recording.bag_writer import BagWriteError, BagWriter
 from his_control.recording.params import PlayerParams, RecorderParams
+from his_control.sim.rig import SimRigParams
+from his_control.ros.fvi_sweep import FviSweepParams
 
 ROOT = Path(__file__).resolve().parents[2]
 STEP = ROOT / 'bags' / 'reference' / 'passive_step'
@@ -86,7 +87,7 @@ def test_missing_parameter_file_is_one_line(tmp_path: Path) -> None:
     # wrong types
     (RollEstimatorParams, {'gate_sigma': 'wide'}, ('gate_sigma', 'expected a number')),
     (LvdtDriverParams, {'recovery_samples': 2.5}, ('recovery_samples', 'integer')),
-    (FviParams, {'autostart': 'yes'}, ('autostart', 'true or false')),
+    (FviSweepParams, {'autostart': 'yes'}, ('autostart', 'true or false')),
     (LvdtDriverParams, {'calibration.polynomial_v_to_m': [0.0, 'x']},
      ('calibration.polynomial_v_to_m', 'list of numbers')),
     (RecorderParams, {'topics': ['a', 'b']}, ('topics', 'expected a string')),

@@ -5,13 +5,14 @@ import math
 
 import pytest
 
-from his_control.core.closed_loop import ChainParams, drop_result, simulate_drop
+from his_control.core.closed_loop import ChainParams, drop_result
 from his_control.core.controller import LqrControllerParams
 from his_control.core.lti import TransferFunction
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import SimRigParams
 from his_control.resources import config_path
+from his_control.sim.drop_test import simulate_drop
+from his_control.sim.rig import SimRigParams
 
 
 @pytest.fixture(scope='module')

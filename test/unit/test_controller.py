@@ -13,8 +13,8 @@ from his_control.core.lti import TransferFunction
 from his_control.core.metrics import response_metrics
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import NS, RigSimulator, SimRigParams
 from his_control.resources import config_path
+from his_control.sim.rig import NS, RigSimulator, SimRigParams
 
 MS = 1_000_000
 

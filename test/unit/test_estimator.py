@@ -11,7 +11,7 @@ import pytest
 import scipy.linalg
 from filterpy.kalman import KalmanFilter
 
-from his_control.core.closed_loop import ChainParams, drop_result, simulate_drop
+from his_control.core.closed_loop import ChainParams, drop_result
 from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.estimation import (NS, DisplacementPairer, PistonTrack, RollEstimate,
@@ -22,8 +22,9 @@ from his_control.core.lvdt.geometry import displacements
 from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import RigSimulator, SimRigParams
 from his_control.resources import config_path
+from his_control.sim.drop_test import simulate_drop
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 MS = 1_000_000
 

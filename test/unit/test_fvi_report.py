@@ -10,11 +10,12 @@ import yaml
 from his_control.analysis.fvi_report import (load_raw, main, points_from_raw, read_points_csv,
                                              write_results)
 from his_control.core.errors import ModelError
-from his_control.core.frf import FviParams, FviSession, run_on_rig
+from his_control.core.fvi import FviParams, FviSession
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import RigSimulator, SimRigParams
 from his_control.resources import config_path
+from his_control.sim.fvi_harness import run_on_rig
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 
 @pytest.fixture(scope='module')
@@ -155,7 +156,7 @@ def test_unstable_and_overparameterised_fits_are_refused_unless_asked(
 
 
 def test_unstable_fit_is_refused_by_write_results(tmp_path: Path) -> None:
-    from his_control.core.frf import FrfPoint
+    from his_control.core.fvi import FrfPoint
     from his_control.core.lti import TransferFunction
     plant = TransferFunction.from_coefficients([100.0], [1.0, -1.0, 100.0])
     points = []

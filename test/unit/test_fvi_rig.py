@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 
 from his_control.analysis.fvi_report import fit_points
-from his_control.core.frf import FviParams, FviSession, run_on_rig
+from his_control.core.fvi import FviParams, FviSession
 from his_control.core.lti import TransferFunction
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import RigOutputs, RigSimulator, SimRigParams
 from his_control.resources import config_path
+from his_control.sim.fvi_harness import run_on_rig
+from his_control.sim.rig import RigOutputs, RigSimulator, SimRigParams
 
 #: Second-order plants for the rig (SI: rad per N*m), none of them T0.
 OTHER_PLANTS = {

@@ -7,18 +7,19 @@ import numpy as np
 import pytest
 
 from his_control.analysis.fvi_report import fit_points
-from his_control.core.frf import FviParams, FviSession, run_on_rig
+from his_control.core.fvi import FviParams, FviSession
+from his_control.core.actuator import rig_state_space
 from his_control.core.errors import ConfigError
-from his_control.core.half_car import (HalfCarParams, damping_matrix, mass_matrix, modes,
-                                       release_state, roll_moment_plant,
-                                       roll_stiffness_nm_per_rad, state_space,
-                                       stiffness_matrix)
 from his_control.core.lti import TransferFunction, simulate, ss_freqresp, ss_to_tf
 from his_control.core.metrics import response_metrics
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
-from his_control.core.rig import RigSimulator, SimRigParams, rig_state_space
 from his_control.resources import config_path
+from his_control.sim.fvi_harness import run_on_rig
+from his_control.sim.half_car import (HalfCarParams, damping_matrix, mass_matrix, modes,
+                                      release_state, roll_moment_plant,
+                                      roll_stiffness_nm_per_rad, state_space, stiffness_matrix)
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 T0_WN_HZ = math.sqrt(176.7) / (2 * math.pi)      # 2.1156 Hz
 T0_ZETA = 1.547 / (2 * math.sqrt(176.7))         # 0.0582

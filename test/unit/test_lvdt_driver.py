@@ -17,10 +17,10 @@ from his_control.core.lvdt.checks import FAULTS, NS, LvdtChecker, LvdtVerdict
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
 from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
 from his_control.core.params import from_flat, load_node_yaml
-from his_control.core.rig import SimRigParams
 from his_control.io.iio import IioReader
 from his_control.io.serial_daq import SerialLine, SerialLineParser, SerialPortReader, spread_stamps
 from his_control.sim.lvdt_sensor import LvdtFaultParams, LvdtSensorSim, LvdtSimParams
+from his_control.sim.rig import SimRigParams
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
 PERIOD_NS = NS // 200          # the sim's 200 Hz

@@ -7,9 +7,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from his_control.core.actuator import ActuatorParams
 from his_control.core.errors import ConfigError
 from his_control.core.params import flat_fields, from_flat, load_node_yaml, to_flat
-from his_control.core.rig import ActuatorParams, SimRigParams
+from his_control.sim.rig import SimRigParams
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
 

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import pytest
 
+from his_control.core.command_gate import CommandGate
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lti import TransferFunction
 from his_control.core.model_io import load_model
-from his_control.core.rig import CommandGate, RigSimulator, SimRigParams
 from his_control.core.stamp_gate import REFUSALS, StampGate
 from his_control.resources import config_path
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 NS = 1_000_000_000
 MS = 1_000_000

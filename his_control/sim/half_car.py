@@ -26,7 +26,7 @@ roll moment on the body against the roll-centre bearing (N·m, the roll actuator
 between body and wheels. Output: the roll angle ``phi`` (rad). Eq. 5's roll row prints
 ``1/(2 W_t)`` for both body coordinates; the roll is their *difference* over the track.
 
-For the rig (:mod:`his_control.core.rig`) the plant is the single-input model from the net
+For the rig (:mod:`his_control.sim.rig`) the plant is the single-input model from the net
 moment on the body ``w = d - g x_a`` (N·m) to ``phi`` (rad), input column ``F[:, 2]``: the
 actuator's moment enters where the disturbance does, as for the transfer-function plant
 (*interpretation*: on the real rig the HIS reacts on the wheel frames; column 4 keeps that

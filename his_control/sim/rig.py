@@ -15,9 +15,9 @@ HIS resists roll with a pressure difference, and the actuator adds its own.
 
 The plant (``plant``): ``transfer_function``, the model file realised in observability form
 (x_p[0] is the roll angle), or ``half_car``, the 8-state roll-plane half-car of the paper's
-eq. 1-5 (:mod:`his_control.core.half_car`, x_p = [x1..x4, x1'..x4'], input the net body
+eq. 1-5 (:mod:`his_control.sim.half_car`, x_p = [x1..x4, x1'..x4'], input the net body
 moment w, output (x3 - x4)/(2a)). Either is augmented with the actuator by
-:func:`augment_plant`.
+:func:`his_control.core.actuator.augment_plant`.
 """
 from __future__ import annotations
 
@@ -26,46 +26,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from his_control.core.errors import ConfigError, SampleError
-from his_control.core.half_car import HalfCarParams, release_state, roll_moment_plant
-from his_control.core.lti import (FloatArray, StateSpace, TransferFunction, observability_form,
-                                  ss_to_tf, step_peak, step_peak_ss, zoh)
+from his_control.core.actuator import ActuatorParams, CircuitParams, augment_plant
+from his_control.core.command_gate import CommandGate
+from his_control.core.errors import ConfigError
+from his_control.core.lti import (FloatArray, TransferFunction, observability_form, ss_to_tf,
+                                  step_peak_ss, zoh)
 from his_control.core.lvdt.geometry import displacements
 from his_control.core.params import Params, nested, param
-from his_control.core.stamp_gate import StampGate
+from his_control.sim.half_car import HalfCarParams, release_state, roll_moment_plant
 from his_control.sim.lvdt_sensor import LvdtFaultParams, LvdtSensorSim, LvdtSimParams
 
 NS = 1_000_000_000
-
-
-@dataclass(frozen=True)
-class ActuatorParams(Params):
-    """The HIS actuator chain. Interpretation: the paper gives no values (DESIGN.md 3)."""
-
-    speed_time_constant_s: float = param(0.01, 'motor speed loop, first-order time constant',
-                                         lo=1e-4, hi=1.0)
-    max_speed_rad_s: float = param(314.0, 'motor speed limit (314 rad/s = 3000 rpm)',
-                                   lo=0.0, lo_open=True, hi=5000.0)
-    lead_m_per_rev: float = param(0.005, 'ball-screw lead: piston travel per motor turn',
-                                  lo=0.0, lo_open=True, hi=0.1)
-    travel_limit_m: float = param(0.04, 'piston end stops, either side of centre',
-                                  lo=0.0, lo_open=True, hi=1.0)
-    moment_gain_nm_per_m: float = param(1630.0, 'anti-roll moment per metre of piston travel',
-                                        lo=0.0, lo_open=True, hi=1e7)
-    command_timeout_s: float = param(0.1, 'a speed command older than this is stale: the '
-                                     'motor is commanded to stop', lo=1e-3, hi=10.0)
-
-
-@dataclass(frozen=True)
-class CircuitParams(Params):
-    """HIS circuit pressures P1, P2 (interpretation: plausible bench values)."""
-
-    precharge_pa: float = param(2.0e5, 'static pressure of both circuits', lo=0.0, hi=5e7)
-    roll_pressure_pa_per_rad: float = param(5.9e5, 'passive pressure difference per rad '
-                                            'of roll', lo=0.0, hi=1e9)
-    moment_per_pressure_m3: float = param(8.0e-4, 'anti-roll moment per Pa of pressure '
-                                          'difference (area x arm)', lo=1e-9, lo_open=True,
-                                          hi=10.0)
 
 
 DROP_MODES = ('step', 'release')
@@ -144,60 +115,6 @@ class SimRigParams(Params):
         return int(round(self.physics_rate_hz / self.publish_rate_hz))
 
 
-class CommandGate:
-    """Holds the last good command; refuses non-finite, unstamped, future, stale or
-    out-of-order ones (:class:`StampGate`); times out to zero.
-
-    A command is in force from ``min(stamp, receipt)`` for ``timeout_s``: one stamped ahead
-    (within the gate's tolerance) is never held longer than the timeout after its receipt.
-    """
-
-    def __init__(self, timeout_s: float, future_tolerance_s: float = 0.02) -> None:
-        self.timeout_ns = int(timeout_s * NS)
-        self.gate = StampGate(future_tolerance_s, max_age_s=timeout_s, monotonic=True)
-        self.value = 0.0
-        self.stamp_ns: int | None = None      # the stamp of the command in force
-        self.held_from_ns: int | None = None  # its timeout runs from here
-        self.non_finite = 0
-        self.timed_out = False
-
-    @property
-    def rejected(self) -> int:
-        """Commands refused, for any reason."""
-        return self.non_finite + self.gate.refused
-
-    @property
-    def counts(self) -> dict[str, int]:
-        """Refusals by reason: ``non_finite`` and the stamp gate's."""
-        return {'non_finite': self.non_finite, **self.gate.counts}
-
-    def offer(self, value: float, stamp_ns: int, now_ns: int) -> None:
-        """Accept ``value`` stamped ``stamp_ns`` at ``now_ns``, or raise SampleError."""
-        if not math.isfinite(value):
-            self.non_finite += 1
-            raise SampleError(f'non-finite value {value}')
-        held_from = self.gate.check(stamp_ns, now_ns)
-        self.value = value
-        self.stamp_ns = stamp_ns
-        self.held_from_ns = held_from
-
-    def current(self, now_ns: int) -> float:
-        """The command in force at ``now_ns``: zero once it is older than the timeout."""
-        if self.held_from_ns is None or now_ns - self.held_from_ns > self.timeout_ns:
-            self.timed_out = self.held_from_ns is not None
-            return 0.0
-        self.timed_out = False
-        return self.value
-
-    def clear(self) -> None:
-        """Forget the command in force (reset)."""
-        self.value = 0.0
-        self.stamp_ns = None
-        self.held_from_ns = None
-        self.gate.clear()
-        self.timed_out = False
-
-
 @dataclass(frozen=True)
 class RigOutputs:
     """One published sample of the rig (SI units). LVDT voltage None: the sensor dropped out."""
@@ -218,41 +135,6 @@ class RigOutputs:
     z_right_m: float
     lvdt_left_v: float | None
     lvdt_right_v: float | None
-
-
-def rig_state_space(plant_si: TransferFunction, act: ActuatorParams) -> StateSpace:
-    """The linear rig of a transfer function plant (observability form), see augment_plant."""
-    return augment_plant(observability_form(plant_si), act)
-
-
-def augment_plant(p: StateSpace, act: ActuatorParams) -> StateSpace:
-    """The linear rig: states [x_p (n), motor speed, piston], inputs [d, u], output roll.
-
-    ``p``: any SISO plant (A_p (n, n), B_p (n, 1), C_p (1, n), D_p (1, 1)) from the net moment
-    ``w = d - g x_a`` (N·m) to roll (rad); the actuator adds ``w_m' = (u - w_m)/tau`` and
-    ``x_a' = lead/(2 pi) w_m``. Returned shapes (n+2, n+2), (n+2, 2), (1, n+2), (1, 2).
-    """
-    n = p.n_states
-    g = act.moment_gain_nm_per_m
-    A = np.zeros((n + 2, n + 2))
-    B = np.zeros((n + 2, 2))
-    A[:n, :n] = p.A
-    A[:n, n + 1] = -g * p.B[:, 0]
-    B[:n, 0] = p.B[:, 0]
-    A[n, n] = -1.0 / act.speed_time_constant_s
-    B[n, 1] = 1.0 / act.speed_time_constant_s
-    A[n + 1, n] = act.lead_m_per_rev / (2.0 * math.pi)
-    C = np.zeros((1, n + 2))
-    C[0, :n] = p.C[0]
-    C[0, n + 1] = -g * p.D[0, 0]
-    D = np.array([[p.D[0, 0], 0.0]])
-    return StateSpace(A, B, C, D)
-
-
-def drop_moment_for_peak(plant_si: TransferFunction, target_peak_rad: float) -> float:
-    """Step moment (N·m) after which the passive rig (actuator held) peaks at the target."""
-    peak, _ = step_peak(plant_si)
-    return target_peak_rad / peak
 
 
 class RigSimulator:
