@@ -12,7 +12,10 @@ roll_estimator:
     max_extrapolation_s: 0.05           # then the piston is held
     piston_range_m: 0.1                 # positions beyond +/- this are refused
     pair_tolerance_s: 0.001             # left/right stamps paired within this
-    measurement_noise_rad: 0.000141421356   # sqrt(2) * 1e-4 m / (2 * 0.5 m): rig LVDT noise
+    # Measured roll noise, 1 sigma: set for the simulated LVDTs (sim_rig.yaml: 0.01 V at
+    # 100 V/m = 1e-4 m each, lever arm 0.5 m): sqrt(2) * 1e-4 m / (2 * 0.5 m). Other sensors:
+    # their own figure.
+    measurement_noise_rad: 0.000141421356
     process_noise_nm_sqrt_s: 0.2        # white moment through B: sqrt of (N*m)^2*s
     estimate_disturbance: true          # roll actuator moment as a random-walk state
     disturbance_random_walk_nm_per_sqrt_s: 10.0

@@ -1,4 +1,5 @@
-"""Linear time-invariant models: transfer function, state-space realisation, exact ZOH.
+"""Linear time-invariant models: transfer function, state-space realisation, exact ZOH and
+the matching discrete process noise (Van Loan).
 
 Conventions: polynomials highest power first (``num``, ``den``), continuous time.
 The realisation used throughout the project is the *observability canonical form*: with
@@ -13,6 +14,7 @@ initial roll angle with zero rate is ``x = [phi0, 0, ...]``.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,6 +159,30 @@ def zoh(A: FloatArray, B: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArr
     block[:n, n:] = B
     e = scipy.linalg.expm(block * dt_s)
     return e[:n, :n], e[:n, n:]
+
+
+def van_loan_q(A: FloatArray, Qc: FloatArray, dt_s: float) -> FloatArray:
+    """Discrete process noise ``Q_d = int_0^dt e^{A s} Q_c e^{A^T s} ds``, shape (n, n).
+
+    Van Loan: ``expm([[-A, Q_c], [0, A^T]] h) = [[., F12], [0, F22]]``, ``Q(h) = F22^T F12``.
+    The block holds ``e^{-A h}``, which overflows for a long step, so ``h = dt / 2^k`` with
+    ``||A|| h <= 1`` and then k doublings ``Q(2h) = Q(h) + Phi(h) Q(h) Phi(h)^T``.
+    """
+    n = A.shape[0]
+    norm = float(np.linalg.norm(A, 1)) * dt_s
+    k = int(math.ceil(math.log2(norm))) if norm > 1.0 else 0
+    h = dt_s / 2.0 ** k
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n] = -A
+    block[:n, n:] = Qc
+    block[n:, n:] = A.T
+    e = scipy.linalg.expm(block * h)
+    phi = e[n:, n:].T
+    q = phi @ e[:n, n:]
+    for _ in range(k):
+        q = q + phi @ q @ phi.T
+        phi = phi @ phi
+    return 0.5 * (q + q.T)
 
 
 def simulate(ss: StateSpace, u: FloatArray, dt_s: float,

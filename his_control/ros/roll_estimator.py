@@ -13,7 +13,7 @@ measurement time (reliable QoS, which any subscriber matches):
 * ``/diagnostics`` at 1 Hz.
 
 While measurements are missing it publishes predictions at ``predict_rate_hz``. The filter is
-:class:`his_control.core.estimator.RollEstimator`.
+:class:`his_control.core.estimation.RollEstimator`.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from his_control.core.errors import MessageError, SampleError
-from his_control.core.estimator import NS, RollEstimate, RollEstimator, RollEstimatorParams
+from his_control.core.estimation import NS, RollEstimate, RollEstimator, RollEstimatorParams
 from his_control.core.model_io import load_model
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
