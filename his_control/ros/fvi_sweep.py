@@ -13,7 +13,7 @@ The rig does not move until the node is activated (``configure`` then ``activate
   a second of reliable history, so a recorder or rig that stalls misses nothing) at
   ``publish_rate_hz`` on the node clock (sim time with ``use_sim_time``);
 * each step: ramp in, settle, record whole periods of (moment, roll) by their stamps, estimate
-  the point (:mod:`his_control.core.frf`); at the end: fit and files
+  the point (:mod:`his_control.core.fvi`); at the end: fit and files
   (:func:`his_control.analysis.fvi_report.write_results`) in
   ``<output_dir>/<YYYYmmdd_HHMMSS>/``;
 * safety: a roll beyond ``roll_limit_deg``, a lost roll measurement or ``~/abort``
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -42,8 +43,9 @@ from std_srvs.srv import Trigger
 
 from his_control.analysis.fvi_report import Results, write_results
 from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
-from his_control.core.frf import FviEvent, FviParams, FviSession, build_plan, check_plan
+from his_control.core.fvi import FviEvent, FviParams, FviSession, build_plan, check_plan
 from his_control.core.model_io import PlantModel, load_model
+from his_control.core.params import param
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
 from his_control.ros.lifecycle import ManagedNode
@@ -58,6 +60,7 @@ from his_control.ros.runner import run_node
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+ROLL_TYPES = ('vector3', 'joint_state')
 #: Parameters the subscriptions are made from: they change only while unconfigured.
 _TOPIC_FIELDS = ('roll_topic', 'roll_type', 'roll_joint', 'input_source', 'input_topic',
                  'input_joint')
@@ -65,7 +68,27 @@ _LEVELS = {'info': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
            'error': DiagnosticStatus.ERROR}
 
 
-def check_configuration(p: FviParams) -> None:
+@dataclass(frozen=True)
+class FviSweepParams(FviParams):
+    """The node's parameters: the identification's, and its topics, message intake, output
+    folder and start-up."""
+
+    future_stamp_tolerance_s: float = param(0.02, 'a roll or moment measurement stamped more '
+                                            'than this ahead of the node clock is refused '
+                                            '(counted): it would pin the measurement-lost '
+                                            'check', lo=0.0, hi=10.0)
+    roll_topic: str = param('roll/measured', 'topic of the measured roll')
+    roll_type: str = param('vector3', 'vector3: Vector3Stamped vector.x (rad); joint_state: '
+                           'JointState position of roll_joint', choices=ROLL_TYPES)
+    roll_joint: str = param('roll', 'joint_state roll: the joint name')
+    input_topic: str = param('sim/truth', 'measured moment topic (input_source joint_state)')
+    input_joint: str = param('roll_actuator', 'measured moment joint (effort, N*m)')
+    output_dir: str = param('bags/fvi', 'results go to <output_dir>/<timestamp>/')
+    autostart: bool = param(False, 'configure and activate at start-up (no lifecycle '
+                            'manager needed); the rig moves at once', read_only=True)
+
+
+def check_configuration(p: FviSweepParams) -> None:
     """HisControlError (one line) when configure would refuse ``p``: no excitation plan
     fits, the reference model file is missing or malformed, or the results could not be
     written to ``output_dir``."""
@@ -93,7 +116,7 @@ class FviSweepNode(ManagedNode):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__('fvi_sweep', **kwargs)
-        self.binding = ParamBinding(self, FviParams, on_change=self._check_change)
+        self.binding = ParamBinding(self, FviSweepParams, on_change=self._check_change)
         # What configure would refuse is refused at start (the process exits with the
         # reason) instead of leaving an idle node that fails later.
         check_configuration(self.binding.value)
@@ -156,7 +179,8 @@ class FviSweepNode(ManagedNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         p = self.binding.value
         try:
-            self.session = FviSession(p, build_plan(p))
+            self.session = FviSession(p, build_plan(p), roll_source=p.roll_topic,
+                                      moment_source=p.input_topic)
         except HisControlError as exc:
             self.get_logger().error(f'activate refused: {exc}')
             return TransitionCallbackReturn.FAILURE
@@ -199,7 +223,7 @@ class FviSweepNode(ManagedNode):
             self.destroy_lifecycle_publisher(self._pub_moment)
             self._pub_moment = None
 
-    def _check_change(self, old: FviParams, new: FviParams) -> None:
+    def _check_change(self, old: FviSweepParams, new: FviSweepParams) -> None:
         if self.session is not None and self.session.state in ('waiting', 'running',
                                                                'aborting'):
             raise ConfigError('parameters are fixed while a sweep runs: abort or deactivate '

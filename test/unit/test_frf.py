@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.frf import (NS, FviParams, FviSession, Segment, Signal, build_plan,
+from his_control.core.fvi import (NS, FviParams, FviSession, Segment, Signal, build_plan,
                                   estimate_segment, held_phasors, log_harmonics,
                                   multisine_phases, sampled_phasors, stepped_plan)
 from his_control.core.lti import StateSpace, TransferFunction, observability_form, simulate
@@ -296,8 +296,9 @@ def test_multisine_design() -> None:
     ({'roll_type': 'float'}, 'one of'),
 ])
 def test_bad_parameters_are_refused(values: dict[str, object], match: str) -> None:
+    from his_control.ros.fvi_sweep import FviSweepParams
     with pytest.raises(ConfigError, match=match):
-        from_flat(FviParams, values)
+        from_flat(FviSweepParams, values)
 
 
 def test_too_many_multisine_lines_are_refused() -> None:
@@ -306,9 +307,10 @@ def test_too_many_multisine_lines_are_refused() -> None:
 
 
 def test_config_file_holds_the_defaults() -> None:
+    from his_control.ros.fvi_sweep import FviSweepParams
     values = load_node_yaml(CONFIG / 'fvi_sweep.yaml', 'fvi_sweep')
-    assert to_flat(from_flat(FviParams, values)) == to_flat(FviParams())
-    assert set(values) == set(to_flat(FviParams()))
+    assert to_flat(from_flat(FviSweepParams, values)) == to_flat(FviSweepParams())
+    assert set(values) == set(to_flat(FviSweepParams()))
 
 
 # --- the state machine -----------------------------------------------------------------------

@@ -147,7 +147,7 @@ def test_too_few_points_are_refused(n_points: int) -> None:
     ({'fit.weighting': 'magic'}, 'one of'),
 ])
 def test_bad_orders_and_options_are_refused(values: dict[str, object], match: str) -> None:
-    from his_control.core.frf import FviParams
+    from his_control.core.fvi import FviParams
     with pytest.raises(ConfigError, match=match):
         from_flat(FviParams, values)
 

@@ -1,0 +1,234 @@
+"""Excitation design: whole periods in whole samples, so every excited line is an exact FFT line.
+
+Both excitations make the measured window hold whole periods of every excited line in a whole
+number of samples at the measurement rate ``fs`` (no leakage):
+
+* ``stepped``: one sine per segment at ``f = M fs / N``: ``M`` whole periods in ``N`` whole
+  samples, ``N = round(M fs / f_requested)`` (the frequency moves by at most ``f / 2N``);
+* ``multisine``: one periodic segment with lines at harmonics ``h_k f0``, ``f0 = fs / N0``
+  (``N0`` samples a period), equal amplitudes, Schroeder phases refined by clipping (a low
+  crest factor ``max|u| / rms(u)``), measured over ``M`` whole periods.
+
+Each segment: raised-cosine ramp in, settle (the transient dies), the window of ``M`` whole
+periods, ramp out. The moment (N·m) is ``u(t) = e(t) sum_k a_k sin(w_k (t - t_w) + phi_k)``
+with ``t_w`` the window start and ``e`` the envelope (0 -> 1 -> 0).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from his_control.core.errors import ConfigError
+from his_control.core.fvi.params import FviParams
+
+FloatArray = NDArray[np.float64]
+
+#: Nanoseconds a second: every time of a plan or a session is integer ns.
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One excitation segment; times are ns from the start of the plan.
+
+    ``lines_hz`` (K,), ``amplitudes_nm`` (K,), ``phases_rad`` (K,); ``periods`` whole periods of
+    the base frequency ``base_hz`` (stepped: the sine's own) fill the window
+    ``[window_start_ns, window_end_ns)``, ``samples`` samples at the measurement rate.
+    """
+
+    index: int
+    kind: str
+    lines_hz: tuple[float, ...]
+    amplitudes_nm: tuple[float, ...]
+    phases_rad: tuple[float, ...]
+    base_hz: float
+    periods: int
+    samples: int
+    start_ns: int
+    ramp_ns: int
+    window_start_ns: int
+    window_end_ns: int
+    end_ns: int
+
+    def envelope(self, t_ns: int) -> float:
+        """Raised-cosine ramp in over ``ramp_ns`` from ``start_ns``, ramp out to ``end_ns``."""
+        if t_ns < self.start_ns or t_ns >= self.end_ns:
+            return 0.0
+        if self.ramp_ns <= 0:
+            return 1.0
+        up = (t_ns - self.start_ns) / self.ramp_ns
+        down = (self.end_ns - t_ns) / self.ramp_ns
+        x = min(up, down, 1.0)
+        return 0.5 * (1.0 - math.cos(math.pi * x))
+
+    def moment(self, t_ns: int) -> float:
+        """The roll moment (N·m) at ``t_ns`` (ns from the plan start)."""
+        env = self.envelope(t_ns)
+        if env == 0.0:
+            return 0.0
+        tau = (t_ns - self.window_start_ns) / NS
+        total = 0.0
+        for f, a, p in zip(self.lines_hz, self.amplitudes_nm, self.phases_rad):
+            total += a * math.sin(2.0 * math.pi * f * tau + p)
+        return env * total
+
+    @property
+    def duration_s(self) -> float:
+        """Rig time the segment takes (s)."""
+        return (self.end_ns - self.start_ns) / NS
+
+
+@dataclass(frozen=True)
+class ExcitationPlan:
+    """The whole excitation: segments back to back from t = 0 (ns)."""
+
+    kind: str
+    segments: tuple[Segment, ...]
+    sample_rate_hz: float
+
+    @property
+    def duration_ns(self) -> int:
+        """End of the last segment (ns)."""
+        return self.segments[-1].end_ns if self.segments else 0
+
+    @property
+    def lines_hz(self) -> FloatArray:
+        """Every excited frequency, in order, shape (K,)."""
+        return np.array([f for s in self.segments for f in s.lines_hz])
+
+    def peak_moment_nm(self) -> float:
+        """Largest |u| of any segment (sampled finely over one window)."""
+        peak = 0.0
+        for seg in self.segments:
+            n = max(64, 8 * seg.samples // max(seg.periods, 1))
+            tau = np.arange(n) / (n * seg.base_hz)
+            u = sum(a * np.sin(2 * np.pi * f * tau + p) for f, a, p in
+                    zip(seg.lines_hz, seg.amplitudes_nm, seg.phases_rad))
+            peak = max(peak, float(np.max(np.abs(u))))
+        return peak
+
+
+def _s_to_ns(t_s: float) -> int:
+    return int(round(t_s * NS))
+
+
+def stepped_plan(params: FviParams) -> ExcitationPlan:
+    """One segment per log-spaced frequency, each moved to ``f = M fs / N`` (module doc)."""
+    fs = params.sample_rate_hz
+    wanted = np.geomspace(params.f_min_hz, params.f_max_hz, params.count)
+    segments: list[Segment] = []
+    cursor = 0
+    used: set[int] = set()
+    for f_req in wanted:
+        periods = max(params.measure_periods, math.ceil(params.measure_min_s * f_req - 1e-9))
+        samples = int(round(periods * fs / f_req))
+        f = periods * fs / samples
+        key = round(f * 1e9)
+        if key in used:
+            continue  # two requests fell on the same quantised frequency
+        used.add(key)
+        ramp = _s_to_ns(min(params.ramp_periods / f, params.ramp_max_s))
+        settle = _s_to_ns(max(params.settle_periods / f, params.settle_min_s))
+        window = _s_to_ns(samples / fs)
+        start = cursor
+        w0 = start + ramp + settle
+        w1 = w0 + window
+        end = w1 + ramp
+        segments.append(Segment(len(segments), 'sine', (float(f),),
+                                (params.amplitude_nm,), (0.0,), float(f), periods, samples,
+                                start, ramp, w0, w1, end))
+        cursor = end
+    return ExcitationPlan('stepped', tuple(segments), fs)
+
+
+def log_harmonics(h_max: int, count: int) -> list[int]:
+    """``count`` distinct harmonic numbers from 1 to ``h_max``, as log-spaced as integers go."""
+    if count > h_max:
+        raise ConfigError(f'{count} lines do not fit between the base frequency and f_max '
+                          f'({h_max} harmonics): lower count or f_min_hz')
+    if count == 1:
+        return [1]
+    out: list[int] = []
+    for i, x in enumerate(np.geomspace(1.0, h_max, count)):
+        h = max(int(round(x)), out[-1] + 1 if out else 1)
+        h = min(h, h_max - (count - 1 - i))  # leave room for the lines still to place
+        out.append(h)
+    return out
+
+
+def multisine_phases(harmonics: list[int], n_samples: int,
+                     iterations: int = 300) -> tuple[FloatArray, float]:
+    """Phases (K,) of equal-amplitude lines with a low crest factor, and that crest factor.
+
+    Start from Schroeder's ``phi_k = -pi k (k - 1) / K`` (k = 1..K, the lines in order), then
+    alternate clipping the peaks in time and restoring the line amplitudes in frequency
+    (van der Ouderaa et al., 1988), keeping the best crest factor seen.
+    """
+    h = np.asarray(harmonics)
+    k = np.arange(1, h.size + 1)
+    phases = -np.pi * k * (k - 1) / h.size
+    theta = 2.0 * np.pi * np.outer(np.arange(n_samples) / n_samples, h)
+
+    def crest(p: FloatArray) -> tuple[float, FloatArray]:
+        x = np.sin(theta + p).sum(axis=1)
+        return float(np.max(np.abs(x)) / np.sqrt(np.mean(x ** 2))), x
+
+    best_cf, x = crest(phases)
+    best = phases.copy()
+    for _ in range(iterations):
+        # Clipping hard (70 % of the peak) converges faster than gently, to the same level.
+        peak = np.max(np.abs(x))
+        clipped = np.clip(x, -0.7 * peak, 0.7 * peak)
+        spectrum = np.fft.rfft(clipped)
+        # x = sum sin(theta + p) has bin h equal to (N/2) e^{j (p - pi/2)}.
+        phases = np.angle(spectrum[h]) + 0.5 * np.pi
+        cf, x = crest(phases)
+        if cf < best_cf:
+            best_cf, best = cf, phases.copy()
+    return np.mod(best + np.pi, 2.0 * np.pi) - np.pi, best_cf
+
+
+def multisine_lines(params: FviParams) -> tuple[int, float, list[int]]:
+    """Samples per base period ``n0``, base frequency ``f0`` (Hz) and the harmonic numbers
+    of a multisine (cheap: what :func:`multisine_plan` refuses, without the phases)."""
+    n0 = int(round(params.sample_rate_hz / params.f_min_hz))
+    f0 = params.sample_rate_hz / n0
+    h_max = int(math.floor(params.f_max_hz / f0 + 1e-9))
+    return n0, f0, log_harmonics(h_max, params.count)
+
+
+def check_plan(params: FviParams) -> None:
+    """ConfigError when no excitation plan fits ``params`` (fast: no phase optimisation)."""
+    if params.excitation == 'multisine':
+        multisine_lines(params)
+    else:
+        stepped_plan(params)
+
+
+def multisine_plan(params: FviParams) -> ExcitationPlan:
+    """One periodic segment: ``count`` log-spaced harmonics of ``f0 ~ f_min`` up to ``f_max``."""
+    fs = params.sample_rate_hz
+    n0, f0, harmonics = multisine_lines(params)
+    phases, _ = multisine_phases(harmonics, max(n0, 16 * harmonics[-1]))
+    tau = np.arange(n0 * 8) / (n0 * 8 * f0)
+    unit = np.sin(2 * np.pi * f0 * np.outer(tau, harmonics) + phases).sum(axis=1)
+    a = params.amplitude_nm / float(np.max(np.abs(unit)))
+    periods = max(params.measure_periods, math.ceil(params.measure_min_s * f0 - 1e-9))
+    ramp = _s_to_ns(min(params.ramp_periods / f0, params.ramp_max_s))
+    settle = _s_to_ns(params.settle_min_s)
+    window = _s_to_ns(periods * n0 / fs)
+    w0 = ramp + settle
+    seg = Segment(0, 'multisine', tuple(float(h * f0) for h in harmonics),
+                  tuple(a for _ in harmonics), tuple(float(p) for p in phases), float(f0),
+                  periods, periods * n0, 0, ramp, w0, w0 + window, w0 + window + ramp)
+    return ExcitationPlan('multisine', (seg,), fs)
+
+
+def build_plan(params: FviParams) -> ExcitationPlan:
+    """The excitation ``params.excitation`` asks for."""
+    if params.excitation == 'multisine':
+        return multisine_plan(params)
+    return stepped_plan(params)
