@@ -35,14 +35,14 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import yaml
 
 from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core.errors import HisControlError, ModelError
-from his_control.core.frf import (UNITS, ExcitationPlan, FrfPoint, FviParams, FviSession,
+from his_control.core.fvi import (UNITS, ExcitationPlan, FrfPoint, FviParams, FviSession,
                                   Segment, Signal, estimate_segment)
 from his_control.core.model_io import INPUT_UNITS, OUTPUT_UNITS, PlantModel, dump_model, \
     load_model
@@ -51,6 +51,11 @@ from his_control.core.tf_fit import FitParams, FitResult, fit_tf
 from his_control.resources import config_path
 
 NODE = 'fvi_sweep'
+#: The node's own parameters in a run's ``params.yaml`` (its topics, message intake, output
+#: folder and start-up: :class:`his_control.ros.fvi_sweep.FviSweepParams`). The analysis does
+#: not use them: it reads them as they are and writes them back beside its own.
+NODE_ONLY = ('future_stamp_tolerance_s', 'roll_topic', 'roll_type', 'roll_joint',
+             'input_topic', 'input_joint', 'output_dir', 'autostart')
 CSV_FIELDS = ('segment', 'f_hz', 're', 'im', 'magnitude', 'phase_deg', 'std', 'coherence',
               'snr_db', 'input_amplitude', 'output_amplitude', 'periods', 'samples')
 #: Data units of points.csv and raw.npz.
@@ -361,8 +366,9 @@ class Analysis:
     report: str
 
 
-def _params_yaml(params: FviParams) -> str:
-    return yaml.safe_dump({NODE: {'ros__parameters': to_flat(params)}}, sort_keys=False)
+def _params_yaml(params: FviParams, node_only: Mapping[str, Any] | None = None) -> str:
+    values = {**to_flat(params), **(node_only or {})}
+    return yaml.safe_dump({NODE: {'ros__parameters': values}}, sort_keys=False)
 
 
 def _fmt_poly(coefs: Sequence[float]) -> str:
@@ -469,23 +475,24 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
 
 def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviParams,
                   reference: PlantModel | None = None, session: FviSession | None = None,
-                  note: str = '') -> Results:
+                  note: str = '', node_only: Mapping[str, Any] | None = None) -> Results:
     """Write the run folder (module doc) into a new folder; nothing measured is lost.
 
     ``folder`` must not hold anything yet (:func:`make_output_dir`: results are never
     overwritten). The points, parameters, raw series (``session``), plot and report are
     always written; model.yaml only when :func:`analyse_points` does not refuse the model
     (``Results.refused`` says why, and the report). ``note`` (an abort reason, say) goes to
-    the report.
+    the report. ``node_only``: the node's own parameters read from a run's file
+    (:data:`NODE_ONLY`), written to params.yaml after ``params``.
     """
     analysis = analyse_points(points, params, reference, note)
     out = make_output_dir(folder)
     files = {'points': out / 'points.csv', 'params': out / 'params.yaml'}
     write_points_csv(files['points'], points)
-    files['params'].write_text(_params_yaml(params))
+    files['params'].write_text(_params_yaml(params, node_only))
     if session is not None:
         files['raw'] = out / 'raw.npz'
-        save_raw(files['raw'], session, _params_yaml(params))
+        save_raw(files['raw'], session, _params_yaml(params, node_only))
     model = analysis.model
     fit = analysis.fit
     if model is not None and fit is not None:
@@ -503,11 +510,16 @@ def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviPar
 
 # --- command line ----------------------------------------------------------------------------
 
-def _load_params(path: Path | None) -> FviParams:
+def _load_params(path: Path | None) -> tuple[FviParams, dict[str, Any]]:
+    """The identification's parameters of a parameter file, and the node's own
+    (:data:`NODE_ONLY`, as they are); any other name is refused."""
     if path is None or not path.exists():
-        return FviParams()
-    return from_flat(FviParams, load_node_yaml(
-        path, NODE, lambda line: print(f'his_fvi_analyze: warning: {line}', file=sys.stderr)))
+        return FviParams(), {}
+    values = load_node_yaml(
+        path, NODE, lambda line: print(f'his_fvi_analyze: warning: {line}', file=sys.stderr))
+    node_only = {k: v for k, v in values.items() if k in NODE_ONLY}
+    return from_flat(FviParams, {k: v for k, v in values.items()
+                                 if k not in node_only}), node_only
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -545,7 +557,7 @@ def main(argv: list[str] | None = None) -> int:
     out: Path | None = None
     try:
         out = plan_output_dir(args.out or folder / 'analysis', default=args.out is None)
-        base = _load_params(args.params or folder / 'params.yaml')
+        base, node_only = _load_params(args.params or folder / 'params.yaml')
         overrides: dict[str, Any] = {}
         for key, value in (('fit.num_order', args.num_order), ('fit.den_order', args.den_order),
                            ('fit.error', args.error), ('fit.weighting', args.weighting),
@@ -573,7 +585,7 @@ def main(argv: list[str] | None = None) -> int:
         refused = analyse_points(points, params, reference).refused
         if refused:
             raise ModelError(f'model refused: {refused}')
-        res = write_results(out, points, params, reference)
+        res = write_results(out, points, params, reference, node_only=node_only)
     except HisControlError as exc:
         print(f'his_fvi_analyze: {exc}', file=sys.stderr)
         return 2
