@@ -22,9 +22,11 @@ rclpy = pytest.importorskip('rclpy')
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+from his_control.analysis.fvi_report import NODE_ONLY  # noqa: E402
 from his_control.core.controller import LqrControllerParams  # noqa: E402
 from his_control.core.errors import ConfigError  # noqa: E402
 from his_control.core.estimation import LIVE_PARAMS, RollEstimatorParams  # noqa: E402
+from his_control.core.fvi import FviParams  # noqa: E402
 from his_control.core.lvdt.params import LvdtDriverParams  # noqa: E402
 from his_control.core.params import (Params, _check_field, flat_fields,  # noqa: E402
                                      read_only_names)
@@ -120,6 +122,12 @@ def test_read_only_marks_cover_the_nodes_start_only_rules() -> None:
     assert 'model_file' in estimator and estimator <= read_only_names(RollEstimatorParams)
     assert 'autostart' in read_only_names(FviSweepParams)
     assert read_only_names(PlayerParams) == set(flat_fields(PlayerParams))
+
+
+def test_fvi_analysis_knows_the_nodes_own_parameters() -> None:
+    """his_fvi_analyze carries the names fvi_sweep adds to FviParams (a run's params.yaml
+    holds them) and refuses any other: the two lists must agree."""
+    assert set(flat_fields(FviSweepParams)) - set(flat_fields(FviParams)) == set(NODE_ONLY)
 
 
 # --- the nodes ----------------------------------------------------------------------------
