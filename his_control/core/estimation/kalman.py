@@ -229,7 +229,7 @@ class RollKalmanFilter(FilterModel):
 
         Gate: the measurement is used when ``NIS = y^2 / S <= gate_sigma^2`` (y the
         innovation, ``S = H P H^T + R``); a rejected one is counted and not used (the
-        estimate is the prediction). Then the jump test (module docstring): when it finds a
+        estimate is the prediction). Then the jump test (``jumps``): when it finds a
         step of d, the filter is replayed from its onset (:meth:`_replay_jump`). Rejections
         for ``outlier_timeout_s`` since the last accepted measurement restart the filter.
         """
