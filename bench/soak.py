@@ -82,6 +82,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from procstat import cpu_seconds, rss_bytes  # noqa: E402
 
+from his_control.core.params import load_node_yaml  # noqa: E402
+from his_control.resources import config_path  # noqa: E402
+
 NS = 1_000_000_000
 #: sim_rig's six 200 Hz outputs (one message per published sample)
 RIG_TOPICS = ('lvdt/left/raw', 'lvdt/right/raw', 'actuator/state', 'his/pressure/p1',
@@ -98,7 +101,8 @@ STATUS = {'sim_rig': 'sim_rig: rig', 'lvdt_left': 'lvdt_driver: left',
 NODES = tuple(STATUS)
 #: controller command statuses: one published command each (the rest are flags)
 COMMAND_STATUSES = ('active', 'passive', 'invalid', 'stale', 'no_actuator')
-PASSIVE_PEAK_DEG = 4.56            # drop.target_peak_deg in config/sim_rig.yaml
+#: the rig's configured passive drop peak (deg)
+PASSIVE_PEAK_DEG = load_node_yaml(config_path('sim_rig.yaml'), 'sim_rig')['drop.target_peak_deg']
 #: --sim-time: wall seconds the lock-stepped rig waits for a command before it steps on
 LOCKSTEP_TIMEOUT_S = 2.0
 

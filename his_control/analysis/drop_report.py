@@ -45,13 +45,17 @@ from his_control.analysis.chain_replay import replay_chain
 from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core.errors import HisControlError
 from his_control.core.lvdt.geometry import roll_from_displacements
+from his_control.core import paper
 from his_control.core.metrics import ResponseMetrics, response_metrics
 from his_control.recording.bag_reader import Bag, BagDecodeError, BagReadError, read_bag
+from his_control.analysis.plotting import pyplot
 
 FloatArray = NDArray[np.float64]
 NS = 1_000_000_000
 #: The paper's passive figures, for the table (DESIGN.md section 1).
-PAPER = {'step': ('4.56', '5.0'), 'release': ('(start angle)', '5.0')}
+#: the paper's passive drop (section 5) per mode: peak (deg) and settling (s), as printed
+PAPER = {'step': (str(paper.DROP_PEAK_DEG['passive']), str(paper.SETTLING_S['passive'])),
+         'release': ('(start angle)', str(paper.SETTLING_S['passive']))}
 TOPICS = ('sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2', 'roll/measured',
           'lvdt/left/displacement', 'lvdt/right/displacement')
 
@@ -401,9 +405,7 @@ def _actuator_and_pressure(bag: Bag, truth: list[tuple[int, Any]], result: DropR
 
 def plot(result: DropResult, path: Path) -> Path:
     """One PNG: roll with its settling band; actuator travel and speed; pressures."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     m = result.metrics
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)

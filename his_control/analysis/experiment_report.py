@@ -22,12 +22,13 @@ from his_control.analysis.fvi_report import read_points_csv
 from his_control.analysis.lqr_design import TO_PAPER, PresetResult, design_both, peak, plots
 from his_control.core import paper
 from his_control.core.closed_loop import DropResult, DropTrace, drop_result
-from his_control.core.estimator import RollEstimatorParams
+from his_control.core.estimation import RollEstimatorParams
 from his_control.core.lqr import LqrDesignParams
 from his_control.core.lti import TransferFunction, observability_form, simulate
 from his_control.core.model_io import PlantModel, load_model
 from his_control.core.params import from_flat, load_node_yaml
 from his_control.resources import config_path
+from his_control.analysis.plotting import pyplot
 
 MODE_TITLES = {'step': 'step of roll moment (sized for the paper\'s 4.56 deg passive peak)',
                'release': 'release from a held roll angle (the crane lets go)'}
@@ -94,9 +95,7 @@ def table(mode: str, results: list[DropResult]) -> list[str]:
 
 def plot_traces(out: Path, mode: str, runs: list[DropRun]) -> Path:
     """Roll, command and pressure of the runs of one mode (the paper's figures 11-13)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     colors = {'passive': 'k', 'moderate': 'tab:blue', 'aggressive': 'tab:red'}
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     for run in runs:
@@ -209,9 +208,7 @@ def identification_section(out: Path, ident: Identification) -> tuple[list[str],
 def closed_loop_section(out: Path, tf: TransferFunction, results: list[PresetResult],
                         ident: Identification, numbers: dict) -> list[str]:
     """Measured closed loops beside the prediction and the paper's T_m, T_a."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     p0, _ = peak(tf)
     db0 = 20 * math.log10(p0)
     lines = ['## Closed loop identified by FVI (disturbance -> roll, deg per kN*m)', '',
@@ -265,9 +262,7 @@ def closed_loop_section(out: Path, tf: TransferFunction, results: list[PresetRes
 
 def step_figure(out: Path, tf: TransferFunction, results: list[PresetResult]) -> list[str]:
     """Unit-step responses of the identified open loop and the predicted closed loops."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     dt = 1e-3
     t = np.arange(8001) * dt
     fig, ax = plt.subplots(figsize=(8, 4))

@@ -49,6 +49,7 @@ from his_control.core.model_io import INPUT_UNITS, OUTPUT_UNITS, PlantModel, dum
 from his_control.core.params import from_flat, load_node_yaml, to_flat
 from his_control.core.tf_fit import FitParams, FitResult, fit_tf
 from his_control.resources import config_path
+from his_control.analysis.plotting import pyplot
 
 NODE = 'fvi_sweep'
 #: The node's own parameters in a run's ``params.yaml`` (its topics, message intake, output
@@ -299,9 +300,7 @@ def bode_plot(path: str | Path, points: Sequence[FrfPoint], model: PlantModel | 
               reference: PlantModel | None, units: tuple[str, str] = SI,
               title: str = 'Forced vibration identification') -> None:
     """Magnitude (dB) and phase (deg) of the points (error bars: 2 u), fit and reference."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     scale = INPUT_UNITS[units[0]] / OUTPUT_UNITS[units[1]]  # SI gain -> requested units
     f = np.array([p.f_hz for p in points])

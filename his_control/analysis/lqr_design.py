@@ -20,12 +20,13 @@ import numpy as np
 from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core import paper
 from his_control.core.errors import HisControlError, ModelError
-from his_control.core.estimator import RollEstimatorParams, RollKalmanFilter
+from his_control.core.estimation import RollEstimatorParams, RollKalmanFilter
 from his_control.core.lqr import LqgLoop, LqrDesign, LqrDesignParams, design_lqr, lqg_loop
 from his_control.core.lti import TransferFunction
 from his_control.core.model_io import PlantModel, load_model
 from his_control.core.params import from_flat, load_node_yaml
 from his_control.resources import config_path
+from his_control.analysis.plotting import pyplot
 
 TO_PAPER = 180.0 / math.pi * 1000.0       # rad per N*m -> deg per kN*m
 PRESETS = ('moderate', 'aggressive')
@@ -118,9 +119,7 @@ def _poles(p: np.ndarray) -> str:
 
 def plots(model: PlantModel, results: list[PresetResult], out: Path) -> list[Path]:
     """Bode (figure 9) and pole map (figure 10) PNGs."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     f = np.logspace(-1, 1, 800)
     w = 2 * np.pi * f
