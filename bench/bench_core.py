@@ -12,13 +12,14 @@ import time
 
 import numpy as np
 
+from his_control.core.units import NS
 from his_control.core.closed_loop import ChainParams, ControlChain
 from his_control.core.controller import LqrControllerParams, make_controller
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
 from his_control.resources import config_path
 from his_control.sim.drop_test import simulate_drop
-from his_control.sim.rig import NS, RigSimulator, SimRigParams
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 
 def timed(fn: object, n: int) -> np.ndarray:

@@ -24,11 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from his_control.core.units import NS
 from his_control.core.estimation import RollEstimator, RollEstimatorParams
 from his_control.core.lti import TransferFunction
 from his_control.core.model_io import load_model
 from his_control.resources import config_path
-from his_control.sim.rig import NS, RigSimulator, SimRigParams
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 
 @dataclass

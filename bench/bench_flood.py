@@ -49,11 +49,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from procstat import cpu_seconds  # noqa: E402
 
 from his_control.orchestration.description import LOOP as SUITE  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
 RIG_KINDS = ('none', 'nan_command', 'nan_disturbance', 'malformed_command', 'future_command')
 KINDS = RIG_KINDS + ('bad_raw', 'nan_displacement', 'nan_estimate')
 NOMINAL_HZ = 200.0
-NS = 1_000_000_000
 
 
 def flood(kind: str, rate: float, seconds: float) -> None:

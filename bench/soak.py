@@ -84,8 +84,8 @@ from procstat import cpu_seconds, rss_bytes  # noqa: E402
 
 from his_control.core.params import load_node_yaml  # noqa: E402
 from his_control.resources import config_path  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
-NS = 1_000_000_000
 #: sim_rig's six 200 Hz outputs (one message per published sample)
 RIG_TOPICS = ('lvdt/left/raw', 'lvdt/right/raw', 'actuator/state', 'his/pressure/p1',
               'his/pressure/p2', 'sim/truth')

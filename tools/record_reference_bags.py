@@ -37,6 +37,7 @@ from his_control.orchestration.experiment import start_graph
 from his_control.orchestration.graph import Graph, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
 from his_control.orchestration.operator import GraphOperator, StageError
+from his_control.core.units import NS
 
 ROOT = Path(__file__).resolve().parent.parent
 #: What a drop report, a replay into lvdt_driver and an offline replay of the chain
@@ -44,7 +45,6 @@ ROOT = Path(__file__).resolve().parent.parent
 TOPICS = ['sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2',
           'lvdt/left/raw', 'lvdt/right/raw', '/diagnostics', 'lvdt/left/displacement',
           'lvdt/right/displacement', 'roll/measured', 'roll/estimate', 'actuator/speed_cmd']
-NS = 1_000_000_000
 #: bag name -> (drop mode, controller mode, design preset)
 BAGS = {'passive_step': ('step', 'passive', 'moderate'),
         'moderate_step': ('step', 'active', 'moderate'),

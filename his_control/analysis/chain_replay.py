@@ -35,6 +35,7 @@ from his_control.core.model_io import load_model, model_from_text
 from his_control.core.params import flat_fields, from_flat, load_node_yaml
 from his_control.recording.bag_reader import Bag, BagDecodeError
 from his_control.resources import config_path
+from his_control.core.units import NS, stamp_ns
 
 #: Topics a replay reads (inputs, then the recorded outputs it is compared with).
 TOPICS = ('lvdt/left/raw', 'lvdt/right/raw', 'actuator/state', 'roll/estimate',
@@ -154,7 +155,7 @@ def _joint(msg: Any, joint: str, field_name: str) -> float | None:
 
 
 def _stamp(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    return stamp_ns(msg.header.stamp)
 
 
 def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
@@ -194,7 +195,7 @@ def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
                                'nothing to replay')
     inputs.sort(key=lambda r: r[0])         # stable: same log time keeps reception order
     chain = ControlChain(chain_params, design_plant_si, inputs[0][0])
-    from_ns = _stamp(inputs[0][2]) + int(settle_s * 1e9)
+    from_ns = _stamp(inputs[0][2]) + int(settle_s * NS)
     estimates: dict[int, RollEstimate] = {}
     commands: dict[int, float] = {}
 

@@ -49,9 +49,9 @@ from his_control.core import paper
 from his_control.core.metrics import ResponseMetrics, response_metrics
 from his_control.recording.bag_reader import Bag, BagDecodeError, BagReadError, read_bag
 from his_control.analysis.plotting import pyplot
+from his_control.core.units import NS, stamp_ns
 
 FloatArray = NDArray[np.float64]
-NS = 1_000_000_000
 #: The paper's passive figures, for the table (DESIGN.md section 1).
 #: the paper's passive drop (section 5) per mode: peak (deg) and settling (s), as printed
 PAPER = {'step': (str(paper.DROP_PEAK_DEG['passive']), str(paper.SETTLING_S['passive'])),
@@ -141,7 +141,7 @@ class DropResult:
 
 def _stamp_ns(msg: Any, fallback: int) -> int:
     stamp = msg.header.stamp
-    t = int(stamp.sec) * NS + int(stamp.nanosec)
+    t = stamp_ns(stamp)
     return t if t > 0 else fallback
 
 

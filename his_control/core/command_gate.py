@@ -9,8 +9,7 @@ import math
 
 from his_control.core.errors import SampleError
 from his_control.core.stamp_gate import StampGate
-
-NS = 1_000_000_000
+from his_control.core.units import NS
 
 
 class CommandGate:

@@ -25,8 +25,7 @@ from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lqr import LqrDesign, LqrDesignParams, design_lqr
 from his_control.core.lti import TransferFunction
 from his_control.core.params import Params, nested, param
-
-NS = 1_000_000_000
+from his_control.core.units import NS
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,8 @@ lasts longer than it would from the receipt, however far within the tolerance th
 from __future__ import annotations
 
 from his_control.core.errors import ConfigError, SampleError
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 
 #: Why a stamp is refused, in the order of the checks.
 REFUSALS = ('unstamped', 'future', 'stale', 'out_of_order')

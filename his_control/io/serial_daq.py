@@ -13,8 +13,8 @@ from typing import Any
 
 from his_control.core.errors import ConfigError
 from his_control.core.lvdt.params import LINE_FORMATS
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 
 _NUMBER = re.compile(r'[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)',
                      re.IGNORECASE)

@@ -43,8 +43,8 @@ from his_control.orchestration.graph import Graph
 from his_control.orchestration.operator import GraphOperator, StageError
 from his_control.core.errors import MessageError
 from his_control.ros.msgs import RefusalLog, joint_value, joint_values, stamp_to_ns
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 #: The report folder when --out is not given (taken: the first free report_N beside it).
 DEFAULT_OUT = Path('report')
 #: (label, controller mode, preset) of the drop runs, in order

@@ -37,8 +37,8 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from his_control import __version__
 from his_control.core.errors import HisControlError
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 METADATA_FILE = 'metadata.yaml'
 METADATA_VERSION = 9
 ROS_DISTRO = 'jazzy'

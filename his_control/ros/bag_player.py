@@ -26,9 +26,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.type_support import check_is_valid_msg_type
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError
 from his_control.recording.bag_reader import read_bag
-from his_control.recording.bag_writer import NS
 from his_control.recording.params import PlayerParams, parse_remaps
 from his_control.recording.playback import (PlayItem, bag_time_ns, offered_reliability_durability,
                                             plan, wall_target_ns)

@@ -22,8 +22,9 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, MessageError, SampleError
-from his_control.core.lvdt.checks import NS, LvdtChecker
+from his_control.core.lvdt.checks import LvdtChecker
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
 from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
 from his_control.core.params import to_flat

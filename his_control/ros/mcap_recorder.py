@@ -46,9 +46,10 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from rclpy.task import Future
 
 from his_control import __version__
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, HisControlError
 from his_control.core.params import to_flat
-from his_control.recording.bag_writer import (NS, BagContext, BagWriteError, BagWriter,
+from his_control.recording.bag_writer import (BagContext, BagWriteError, BagWriter,
                                               WriterOptions)
 from his_control.recording.params import RecorderParams, split_list
 from his_control.recording.schemas import SchemaError, full_schema, type_hash

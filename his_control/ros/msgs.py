@@ -23,8 +23,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from sensor_msgs.msg import JointState
 
 from his_control.core.errors import MessageError, SchemaError
+from his_control.core.units import NS, stamp_ns
 
-NS = 1_000_000_000
 
 #: LVDT samples: newest matters, a lost one is replaced by the next (sensor-data QoS).
 SENSOR_QOS = qos_profile_sensor_data
@@ -55,7 +55,7 @@ def ns_to_stamp(t_ns: int) -> Time:
 
 def stamp_to_ns(stamp: Time) -> int:
     """builtin_interfaces/Time -> integer nanoseconds."""
-    return int(stamp.sec) * NS + int(stamp.nanosec)
+    return stamp_ns(stamp)
 
 
 def joint_state(t_ns: int, names: Sequence[str], position: Sequence[float],

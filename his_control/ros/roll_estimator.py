@@ -26,8 +26,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from his_control.core.units import NS
 from his_control.core.errors import MessageError, SampleError
-from his_control.core.estimation import NS, RollEstimate, RollEstimator, RollEstimatorParams
+from his_control.core.estimation import RollEstimate, RollEstimator, RollEstimatorParams
 from his_control.core.model_io import load_model
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path

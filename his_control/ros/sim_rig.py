@@ -21,6 +21,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import FluidPressure, JointState
 from std_srvs.srv import Trigger
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.model_io import load_model
 from his_control.core.params import to_flat
@@ -31,7 +32,7 @@ from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, 
                                   stamp_to_ns, torque_x)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
-from his_control.sim.rig import NS, RigOutputs, RigSimulator, SimRigParams
+from his_control.sim.rig import RigOutputs, RigSimulator, SimRigParams
 
 #: Parameters that may change while running; the rest need a restart.
 _LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')

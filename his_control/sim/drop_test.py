@@ -12,9 +12,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from his_control.core.units import NS
 from his_control.core.closed_loop import ChainParams, ControlChain, DropTrace
 from his_control.core.lti import TransferFunction
-from his_control.sim.rig import NS, RigSimulator, SimRigParams
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 
 def simulate_drop(rig_params: SimRigParams, rig_plant_si: TransferFunction,

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 from typing import Callable
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.fvi import NS, FviSession
+from his_control.core.fvi import FviSession
 from his_control.core.lvdt.geometry import roll_from_displacements
 from his_control.sim.lvdt_sensor import LvdtSimParams
 from his_control.sim.rig import RigOutputs, RigSimulator

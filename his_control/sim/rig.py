@@ -35,8 +35,7 @@ from his_control.core.lvdt.geometry import displacements
 from his_control.core.params import Params, nested, param
 from his_control.sim.half_car import HalfCarParams, release_state, roll_moment_plant
 from his_control.sim.lvdt_sensor import LvdtFaultParams, LvdtSensorSim, LvdtSimParams
-
-NS = 1_000_000_000
+from his_control.core.units import NS
 
 
 DROP_MODES = ('step', 'release')

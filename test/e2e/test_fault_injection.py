@@ -59,8 +59,8 @@ from his_control.orchestration.description import (SIM_TIME, lockstep_rig,  # no
                                                    start_node)
 from his_control.orchestration.graph import Graph, NodeProcess  # noqa: E402
 from his_control.ros.msgs import SENSOR_QOS, stamp_to_ns  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
-NS = 1_000_000_000
 MS = 1_000_000
 RIG = load_node_yaml(config_path('sim_rig.yaml'), 'sim_rig')
 LVDT = load_node_yaml(config_path('lvdt_driver.yaml'), 'lvdt_left')

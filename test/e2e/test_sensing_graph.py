@@ -39,8 +39,8 @@ from his_control.orchestration.description import (LOOP, SIM_TIME, lockstep_rig,
                                                    start_loop)
 from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, joint_state, stamp_to_ns  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
-NS = 1_000_000_000
 #: Wall time the graph may stand still (no sample answered) before a wait fails.
 STALL_S = 30.0
 RIG = lockstep_rig(2.0, 2.0)

@@ -22,8 +22,8 @@ from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, joint_state, ns_to_stam
                                   stamp_to_ns)
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
-NS = 1_000_000_000
 DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 

@@ -34,11 +34,11 @@ from his_control.ros.msgs import (  # noqa: E402
     stamp_to_ns,
 )
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
 # A well-damped plant (1.5 Hz, damping 0.25: the transient is gone in 2 s) keeps the sweep
 # short. SI: rad per N*m.
 PLANT = TransferFunction.from_coefficients([-0.001, 0.178], [1.0, 4.71, 88.8])
-NS = 1_000_000_000
 
 
 class Probe:

@@ -17,8 +17,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError
-from his_control.core.lvdt.checks import NS
 from his_control.ros.lvdt_driver import LvdtDriverNode
 from his_control.ros.msgs import SENSOR_QOS, STATE_QOS, ns_to_stamp, stamp_to_ns
 from his_control.ros.sim_rig import SimRigNode

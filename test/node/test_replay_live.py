@@ -33,9 +33,9 @@ from his_control.recording.bag_reader import read_bag  # noqa: E402
 from his_control.resources import config_path  # noqa: E402
 from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.ros.msgs import stamp_to_ns  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
 STEP = Path(__file__).resolve().parents[2] / 'bags' / 'reference' / 'passive_step'
-NS = 1_000_000_000
 
 
 def test_live_estimate_reproduces_the_recorded_one(

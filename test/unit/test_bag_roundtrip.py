@@ -18,10 +18,11 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from his_control.core.units import NS
 from his_control.core.errors import HisControlError
 from his_control.recording.bag_reader import (BagDamageError, BagDecodeError, BagReadError,
                                               read_bag, recover_bag)
-from his_control.recording.bag_writer import (NS, BagContext, BagWriteError, BagWriter,
+from his_control.recording.bag_writer import (BagContext, BagWriteError, BagWriter,
                                               WriterOptions, qos_profile)
 from his_control.recording.playback import (bag_time_ns, offered_reliability_durability, plan,
                                             wall_target_ns)

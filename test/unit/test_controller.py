@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from his_control.core.units import NS
 from his_control.core.controller import LqrControllerParams, LqrController, make_controller
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lqr import LqrDesignParams, design_lqr
@@ -14,7 +15,7 @@ from his_control.core.metrics import response_metrics
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
 from his_control.resources import config_path
-from his_control.sim.rig import NS, RigSimulator, SimRigParams
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 MS = 1_000_000
 

@@ -8,8 +8,8 @@ from his_control.core.controller import LqrControllerParams, make_controller
 from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
 from his_control.resources import config_path
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 MS = 1_000_000
 
 

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
+from his_control.core.units import NS
 from his_control.analysis.drop_report import analyse, first_sudden_change, main
 from his_control.recording.bag_reader import read_bag
-from his_control.recording.bag_writer import NS, BagWriter
+from his_control.recording.bag_writer import BagWriter
 from his_control.recording.schemas import full_schema
 
 REFERENCE = Path(__file__).resolve().parents[2] / 'bags' / 'reference'

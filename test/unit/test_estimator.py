@@ -11,10 +11,11 @@ import pytest
 import scipy.linalg
 from filterpy.kalman import KalmanFilter
 
+from his_control.core.units import NS
 from his_control.core.closed_loop import ChainParams, drop_result
 from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.estimation import (NS, DisplacementPairer, PistonTrack, RollEstimate,
+from his_control.core.estimation import (DisplacementPairer, PistonTrack, RollEstimate,
                                          RollEstimator, RollEstimatorParams, RollKalmanFilter,
                                          check_live_change)
 from his_control.core.lti import TransferFunction, observability_form, van_loan_q, zoh

@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.fvi import (NS, FviParams, FviSession, Segment, Signal, build_plan,
+from his_control.core.fvi import (FviParams, FviSession, Segment, Signal, build_plan,
                                   estimate_segment, held_phasors, log_harmonics,
                                   multisine_phases, sampled_phasors, stepped_plan)
 from his_control.core.lti import StateSpace, TransferFunction, observability_form, simulate

@@ -13,10 +13,11 @@ import pytest
 
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lvdt.calibration import Calibration, CalibrationParams
-from his_control.core.lvdt.checks import FAULTS, NS, LvdtChecker, LvdtVerdict
+from his_control.core.lvdt.checks import FAULTS, LvdtChecker, LvdtVerdict
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
 from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
 from his_control.core.params import from_flat, load_node_yaml
+from his_control.core.units import NS
 from his_control.io.iio import IioReader
 from his_control.io.serial_daq import SerialLine, SerialLineParser, SerialPortReader, spread_stamps
 from his_control.sim.lvdt_sensor import LvdtFaultParams, LvdtSensorSim, LvdtSimParams

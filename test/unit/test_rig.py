@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import scipy.signal as sig
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lti import TransferFunction
 from his_control.core.lvdt.geometry import roll_from_displacements
@@ -16,7 +17,7 @@ from his_control.core.model_io import load_model
 from his_control.core.params import from_flat
 from his_control.resources import config_path
 from his_control.sim.lvdt_sensor import LvdtFaultParams
-from his_control.sim.rig import NS, RigSimulator, SimRigParams
+from his_control.sim.rig import RigSimulator, SimRigParams
 
 
 @pytest.fixture

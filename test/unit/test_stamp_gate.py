@@ -10,8 +10,8 @@ from his_control.core.model_io import load_model
 from his_control.core.stamp_gate import REFUSALS, StampGate
 from his_control.resources import config_path
 from his_control.sim.rig import RigSimulator, SimRigParams
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 MS = 1_000_000
 
 

@@ -20,12 +20,12 @@ from his_control.core.estimation.kalman import (RESET_REASONS, FilterStats, Roll
                                                 RollKalmanFilter)
 from his_control.core.estimation.model import FilterModel
 from his_control.core.estimation.pairing import SIDES, DisplacementPair, DisplacementPairer
-from his_control.core.estimation.params import (DEFAULT_MEASUREMENT_NOISE_RAD, LIVE_PARAMS, NS,
+from his_control.core.estimation.params import (DEFAULT_MEASUREMENT_NOISE_RAD, LIVE_PARAMS,
                                                 PISTON_SPEED_SOURCES, RollEstimatorParams,
                                                 check_live_change)
 from his_control.core.estimation.piston import PistonTrack
 
-__all__ = ['DEFAULT_MEASUREMENT_NOISE_RAD', 'LIVE_PARAMS', 'NS', 'PISTON_SPEED_SOURCES',
+__all__ = ['DEFAULT_MEASUREMENT_NOISE_RAD', 'LIVE_PARAMS', 'PISTON_SPEED_SOURCES',
            'RESET_REASONS', 'SIDES', 'DisplacementPair', 'DisplacementPairer', 'FilterModel',
            'FilterStats', 'JumpBank', 'PistonTrack', 'RollEstimate', 'RollEstimator',
            'RollEstimatorParams', 'RollKalmanFilter', 'check_live_change']

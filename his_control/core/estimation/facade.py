@@ -1,10 +1,11 @@
 """The whole roll estimator the node drives: pairing, roll from displacements, the filter."""
 from __future__ import annotations
 
+from his_control.core.units import NS
 from his_control.core.errors import SampleError
 from his_control.core.estimation.kalman import RollEstimate, RollKalmanFilter
 from his_control.core.estimation.pairing import DisplacementPairer
-from his_control.core.estimation.params import NS, RollEstimatorParams
+from his_control.core.estimation.params import RollEstimatorParams
 from his_control.core.lti import TransferFunction
 from his_control.core.lvdt.geometry import roll_from_displacements
 

@@ -38,10 +38,11 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
+from his_control.core.units import NS
 from his_control.core.errors import SampleError
 from his_control.core.estimation.jumps import JumpBank, ResidualBounds
 from his_control.core.estimation.model import FilterModel
-from his_control.core.estimation.params import NS, RollEstimatorParams, check_live_change
+from his_control.core.estimation.params import RollEstimatorParams, check_live_change
 from his_control.core.estimation.piston import PistonTrack
 from his_control.core.lti import TransferFunction
 

@@ -29,7 +29,8 @@ from collections import OrderedDict
 import numpy as np
 from numpy.typing import NDArray
 
-from his_control.core.estimation.params import NS, RollEstimatorParams
+from his_control.core.units import NS
+from his_control.core.estimation.params import RollEstimatorParams
 from his_control.core.lti import TransferFunction, observability_form, van_loan_q, zoh
 
 FloatArray = NDArray[np.float64]

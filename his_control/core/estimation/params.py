@@ -6,8 +6,6 @@ from dataclasses import dataclass, fields
 from his_control.core.errors import ConfigError
 from his_control.core.params import Params, param
 
-#: Nanoseconds per second: every stamp and duration in the estimator is integer ns.
-NS = 1_000_000_000
 
 #: Default measured-roll noise, 1 sigma (rad), set for the simulated rig's two LVDTs
 #: (config/sim_rig.yaml: 0.01 V at 100 V/m = 1e-4 m each) in phi = (z_l - z_r) / 2a at a = 0.5 m:

@@ -4,8 +4,9 @@ from __future__ import annotations
 import bisect
 import math
 
+from his_control.core.units import NS
 from his_control.core.errors import SampleError
-from his_control.core.estimation.params import NS, RollEstimatorParams
+from his_control.core.estimation.params import RollEstimatorParams
 
 
 class PistonTrack:

@@ -9,7 +9,7 @@ No simulator here: :mod:`his_control.sim.fvi_harness` runs a session on the simu
 """
 from __future__ import annotations
 
-from his_control.core.fvi.excitation import (NS, ExcitationPlan, Segment, build_plan,
+from his_control.core.fvi.excitation import (ExcitationPlan, Segment, build_plan,
                                              check_plan, log_harmonics, multisine_lines,
                                              multisine_phases, multisine_plan, stepped_plan)
 from his_control.core.fvi.params import (EXCITATIONS, INPUT_SAMPLINGS, INPUT_SOURCES,
@@ -18,7 +18,7 @@ from his_control.core.fvi.phasors import (FrfPoint, LinePhasors, Signal, estimat
                                           held_phasors, sampled_phasors)
 from his_control.core.fvi.session import FviEvent, FviProgress, FviSession
 
-__all__ = ['EXCITATIONS', 'INPUT_SAMPLINGS', 'INPUT_SOURCES', 'MODEL_UNITS', 'NS', 'UNITS',
+__all__ = ['EXCITATIONS', 'INPUT_SAMPLINGS', 'INPUT_SOURCES', 'MODEL_UNITS', 'UNITS',
            'ExcitationPlan', 'FrfPoint', 'FviEvent', 'FviParams', 'FviProgress', 'FviSession',
            'LinePhasors', 'Segment', 'Signal', 'build_plan', 'check_plan', 'estimate_segment',
            'held_phasors', 'log_harmonics', 'multisine_lines', 'multisine_phases',

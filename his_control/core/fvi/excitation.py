@@ -23,11 +23,9 @@ from numpy.typing import NDArray
 
 from his_control.core.errors import ConfigError
 from his_control.core.fvi.params import FviParams
+from his_control.core.units import NS
 
 FloatArray = NDArray[np.float64]
-
-#: Nanoseconds a second: every time of a plan or a session is integer ns.
-NS = 1_000_000_000
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from his_control.core.units import NS
 from his_control.core.errors import SampleError
-from his_control.core.fvi.excitation import NS, Segment
+from his_control.core.fvi.excitation import Segment
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]

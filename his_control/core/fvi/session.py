@@ -8,8 +8,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, SampleError
-from his_control.core.fvi.excitation import NS, ExcitationPlan, build_plan
+from his_control.core.fvi.excitation import ExcitationPlan, build_plan
 from his_control.core.fvi.params import FviParams
 from his_control.core.fvi.phasors import FrfPoint, Signal, estimate_segment
 

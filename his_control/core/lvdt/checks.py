@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 from his_control.core.lvdt.calibration import Calibration
 from his_control.core.lvdt.params import LvdtDriverParams
+from his_control.core.units import NS
 
-NS = 1_000_000_000
 
 #: Every fault class the checker reports, in the order of the checks.
 FAULTS = ('time_backwards', 'nan', 'inf', 'out_of_stroke', 'spike', 'stuck', 'dropout')

@@ -4,8 +4,9 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError
-from his_control.core.lvdt.checks import NS, TRANSIENT_FAULTS, LvdtChecker
+from his_control.core.lvdt.checks import TRANSIENT_FAULTS, LvdtChecker
 from his_control.core.lvdt.params import LvdtDriverParams
 
 
