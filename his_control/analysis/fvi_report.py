@@ -427,9 +427,9 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
         lines += [f'{len(failed)} of {len(points)} point(s) below the quality thresholds '
                   'left out of the fit (listed below).', '']
     if fit is not None and not refused and not fit.tf.is_stable() and not fp.allow_unstable:
-        bad = [p for p in fit.tf.poles() if p.real >= 0.0]
-        refused = (f'the fit is unstable: {len(bad)} pole(s) with Re >= 0 (' + ', '.join(
-            f'{z.real:.4g}{z.imag:+.4g}j' for z in bad[:4]) + '); fit.allow_unstable to '
+        rhp = [p for p in fit.tf.poles() if p.real >= 0.0]
+        refused = (f'the fit is unstable: {len(rhp)} pole(s) with Re >= 0 (' + ', '.join(
+            f'{z.real:.4g}{z.imag:+.4g}j' for z in rhp[:4]) + '); fit.allow_unstable to '
             'write it anyway (his_fvi_analyze --allow-unstable)')
     if fit is not None:
         shown_model = fit.to_model(*units, data_units=SI, extra={

@@ -145,7 +145,7 @@ class LqrController:
         candidate = self.integral + 0.5 * (roll + self._last_roll) * dt
         candidate = min(max(candidate, -p.integral_limit_rad_s), p.integral_limit_rad_s)
         self._last_roll = roll
-        cmd = self._limit(self._raw(states, candidate))
+        cmd = self._limit(self._raw(self._piston_m, states, candidate))
         k_int = self.design.K_si[-1]
         pushes_further = (candidate - self.integral) * (-k_int) * cmd.unconstrained_rad_s > 0
         if not ((cmd.saturated or cmd.travel_limited) and pushes_further):
@@ -164,8 +164,8 @@ class LqrController:
             return self._count(Command(0.0, 'stale'))
         return None
 
-    def _raw(self, states: np.ndarray, integral: float) -> float:
-        z = np.concatenate(([self._piston_m], states[::-1], [integral]))
+    def _raw(self, piston_m: float, states: np.ndarray, integral: float) -> float:
+        z = np.concatenate(([piston_m], states[::-1], [integral]))
         return float(-self.design.K_si @ z)
 
     def _limit(self, u: float) -> Command:

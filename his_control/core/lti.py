@@ -176,7 +176,7 @@ def van_loan_q(A: FloatArray, Qc: FloatArray, dt_s: float) -> FloatArray:
     block[:n, :n] = -A
     block[:n, n:] = Qc
     block[n:, n:] = A.T
-    e = scipy.linalg.expm(block * h)
+    e: FloatArray = scipy.linalg.expm(block * h)
     phi = e[n:, n:].T
     q = phi @ e[:n, n:]
     for _ in range(k):

@@ -79,8 +79,10 @@ def _check_field(owner: str, f: dataclasses.Field[Any], value: Any) -> Any:
     name = f.name
     if f.default is not dataclasses.MISSING:
         default = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+        default = f.default_factory()
     else:
-        default = f.default_factory()  # type: ignore[misc]
+        raise TypeError(f'{owner}.{name}: a Params field needs a default')
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f'{name}={_shown(value)}: expected true or false')

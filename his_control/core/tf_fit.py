@@ -273,7 +273,7 @@ def fit_tf(omega_rad_s: FloatArray, response: ComplexArray, std: FloatArray | No
             break  # a pole on a data frequency: keep the last good estimate
         b_new, a_new = _linear_step(s, g, v / den, m, n)
         step = np.linalg.norm(np.r_[b_new - b, a_new - a]) / max(
-            np.linalg.norm(np.r_[b, a]), 1e-300)
+            float(np.linalg.norm(np.r_[b, a])), 1e-300)
         b, a = b_new, a_new
         if step < 1e-13:
             break

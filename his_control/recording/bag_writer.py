@@ -366,7 +366,10 @@ class BagWriter:
     def metadata(self) -> dict[str, Any]:
         """The ``rosbag2_bagfile_information`` mapping (metadata version 9)."""
         start = self.start_ns or 0
-        duration = (self.end_ns - self.start_ns) if self.start_ns is not None else 0
+        # (start_ns and end_ns are set together, by the first write.)
+        duration = 0
+        if self.start_ns is not None and self.end_ns is not None:
+            duration = self.end_ns - self.start_ns
         return {
             'version': METADATA_VERSION,
             'storage_identifier': 'mcap',

@@ -85,8 +85,8 @@ def offered_reliability_durability(qos_yaml: str) -> tuple[str, str]:
         profiles = []
     if not isinstance(profiles, list) or not profiles:
         return 'reliable', 'volatile'
-    rel_codes = {1: 'reliable', 2: 'best_effort'}
-    dur_codes = {1: 'transient_local', 2: 'volatile'}
+    rel_codes: dict[object, str] = {1: 'reliable', 2: 'best_effort'}
+    dur_codes: dict[object, str] = {1: 'transient_local', 2: 'volatile'}
     rel = [rel_codes.get(p.get('reliability'), p.get('reliability')) for p in profiles
            if isinstance(p, dict)]
     dur = [dur_codes.get(p.get('durability'), p.get('durability')) for p in profiles

@@ -56,7 +56,7 @@ def user_ros_args(argv: list[str]) -> list[str]:
 
 def factories(names: list[str], ros_args: list[str]) -> list[Callable[[], Node]]:
     """One constructor per node: its config file, its name, then the user's arguments."""
-    out = []
+    out: list[Callable[[], Node]] = []
     for name in names:
         cls, yaml_name = NODES[name]
         fixed = [arg for key, value in GRAPH_NODES[name].params.items()

@@ -32,12 +32,15 @@ import tempfile
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -114,7 +117,7 @@ def check_output_dir(path: str) -> None:
 class FviSweepNode(ManagedNode):
     """Runs an :class:`FviSession` on the node clock and converts to and from messages."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('fvi_sweep', **kwargs)
         self.binding = ParamBinding(self, FviSweepParams, on_change=self._check_change)
         # What configure would refuse is refused at start (the process exits with the
@@ -123,9 +126,9 @@ class FviSweepNode(ManagedNode):
         self.session: FviSession | None = None
         self.results: Results | None = None
         self.reference: PlantModel | None = None
-        self._pub_moment = None
-        self._subs: list[object] = []
-        self._timer = None
+        self._pub_moment: LifecyclePublisher | None = None
+        self._subs: list[Subscription] = []
+        self._timer: Timer | None = None
         self._last_event = 'idle'
         self._level = DiagnosticStatus.OK
         self._refusals = RefusalLog(self.get_logger())

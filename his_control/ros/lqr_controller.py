@@ -18,12 +18,15 @@ them whole; a design that fails is refused.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecyclePublisher, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from sensor_msgs.msg import JointState, TimeReference
 from std_msgs.msg import Header
 from std_srvs.srv import SetBool
@@ -45,7 +48,7 @@ from his_control.ros.runner import run_node
 class LqrControllerNode(ManagedNode):
     """Converts messages, calls :class:`LqrController`, publishes the command it returns."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('lqr_controller', **kwargs)
         self.declare_parameter('autostart', False, ParameterDescriptor(
             read_only=True, description='configure and activate at start (in the configured '
@@ -53,9 +56,9 @@ class LqrControllerNode(ManagedNode):
         self.declare_parameter('publish_command_source', False, ParameterDescriptor(
             read_only=True, description='also publish actuator/speed_cmd/source: the stamp '
             'of the estimate behind each command (latency measurement)'))
-        self.pub_source = None
+        self.pub_source: Publisher | None = None
         self.controller: LqrController | None = None
-        self.pub_cmd = None
+        self.pub_cmd: LifecyclePublisher | None = None
         self._model_text = ''
         self._last_cmd = Command(0.0, 'stale')
         # The one stamp gate: estimates older than estimate_max_age_s on arrival are dropped

@@ -16,6 +16,7 @@ Publishes ``lvdt/<side>/displacement`` (geometry_msgs/PointStamped, ``point.z`` 
 from __future__ import annotations
 
 from functools import partial
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -45,7 +46,7 @@ _LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 class LvdtDriverNode(Node):
     """Reads one LVDT through a backend, checks and publishes its displacement."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('lvdt_driver', **kwargs)
         self.binding = ParamBinding(self, LvdtDriverParams, on_change=self._check_change)
         p = self.binding.value

@@ -218,7 +218,9 @@ class McapRecorderNode(Node):
         state = _TopicState(type_name, publishers=len(offered), max_publishers=len(offered))
         self.topics[topic] = state
         qos = subscription_qos(offered, self.binding.value.qos_depth)
-        self.create_subscription(cls, topic, self._callback(topic, state), qos, raw=True)
+        # rclpy types the callback as one-argument; it also calls it as (msg, MessageInfo).
+        on_message = self._callback(topic, state)
+        self.create_subscription(cls, topic, on_message, qos, raw=True)  # type: ignore[arg-type]
         self.get_logger().info(f'recording {topic} [{type_name}] '
                                f'({qos.reliability.name.lower()})')
 

@@ -18,6 +18,8 @@ While measurements are missing it publishes predictions at ``predict_rate_hz``. 
 from __future__ import annotations
 
 from array import array
+from functools import partial
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
@@ -45,7 +47,7 @@ FRAME = 'base_link'
 class RollEstimatorNode(Node):
     """Converts LVDT and actuator messages for the core estimator and publishes its output."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('roll_estimator', **kwargs)
         self.binding = ParamBinding(self, RollEstimatorParams, on_change=self._check_change)
         p = self.binding.value
@@ -67,7 +69,7 @@ class RollEstimatorNode(Node):
         for side in ('left', 'right'):
             self.create_subscription(
                 PointStamped, f'lvdt/{side}/displacement',
-                lambda msg, side=side: self._on_displacement(side, msg), SENSOR_QOS)
+                partial(self._on_displacement, side), SENSOR_QOS)
         self.create_subscription(JointState, 'actuator/state', self._on_actuator, STATE_QOS)
         # The motor command, the prediction's input: only the newest counts. Taken before each
         # measurement and each prediction uses it, so a flood on the command topic (which the

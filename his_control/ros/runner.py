@@ -31,6 +31,7 @@ from typing import Any, Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import (Executor, ExternalShutdownException, MultiThreadedExecutor,
                              SingleThreadedExecutor)
@@ -86,7 +87,7 @@ class StopRequest:
         self.requested = True
 
 
-def make_executor(kind: str, context: object | None = None) -> Executor:
+def make_executor(kind: str, context: Context | None = None) -> Executor:
     """The executor ``kind`` names (one of :data:`EXECUTORS`); ConfigError otherwise."""
     if kind == 'events':
         from rclpy.experimental import EventsExecutor

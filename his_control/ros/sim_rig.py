@@ -12,6 +12,7 @@ import math
 import sys
 import threading
 import time
+from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
@@ -47,7 +48,7 @@ _LOCKSTEP_POLL_S = 0.0005
 class SimRigNode(Node):
     """Steps the rig on a timer and converts between messages and the core simulator."""
 
-    def __init__(self, **kwargs: object) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('sim_rig', **kwargs)
         self.binding = ParamBinding(self, SimRigParams, on_change=self._check_change)
         p = self.binding.value
@@ -212,7 +213,9 @@ class SimRigNode(Node):
             res.success, res.message = False, str(exc)
             return res
         res.success = True
-        t_drop = self.rig.drop_start_ns / 1e9
+        start_ns = self.rig.drop_start_ns
+        assert start_ns is not None   # start_drop() set it
+        t_drop = start_ns / 1e9
         res.message = (f'step drop: {value:.3f} N*m from t={t_drop:.3f} s' if mode == 'step'
                        else f'release: held at {math.degrees(value):.3f} deg, let go at '
                        f't={t_drop:.3f} s')
@@ -265,7 +268,8 @@ class SimRigNode(Node):
         # moments held 10-40 ms, and a short sweep's b1 17 % off). A stream that stops
         # costs one timeout, then the rig waits for the command alone.
         streaming = moment is not None and moment >= t - self._publish_ns
-        if stamp is not None and stamp >= t and (not streaming or moment >= t):
+        if stamp is not None and stamp >= t and \
+                (not streaming or (moment is not None and moment >= t)):
             return True
         if self._wall.now().nanoseconds - self._waiting_since > p.lockstep_timeout_s * NS:
             self._lockstep_misses += 1
