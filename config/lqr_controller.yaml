@@ -3,14 +3,12 @@ lqr_controller:
   ros__parameters:
     autostart: false                 # true: configure + activate at start (mode still applies)
     model_file: models/paper_t0.yaml # or an FVI result, e.g. an absolute path under bags/fvi/
+    rig_file: rig.yaml               # design lead and moment gain, max speed (overridable here)
     mode: passive                    # passive (actuator held) or active
     design:
       preset: moderate               # moderate (eq. 7), aggressive (eq. 9) or custom
       r: 1.0
       design_units: paper            # Q weights deg, kN*m, mm (paper) or rad, N*m, m (si)
-      moment_gain_nm_per_m: 1630.0   # must match the rig (config/sim_rig.yaml)
-      lead_m_per_rev: 0.005
-    max_speed_rad_s: 314.0
     travel_limit_m: 0.035            # inside the rig's 0.04 m end stops
     brake_distance_m: 0.005
     integral_limit_rad_s: 0.5

@@ -5,9 +5,7 @@
 roll_estimator:
   ros__parameters:
     model_file: models/paper_t0.yaml    # plant, looked up in this config folder
-    lever_arm_m: 0.5                    # must match the rig (sim_rig lvdt.lever_arm_m)
-    moment_gain_nm_per_m: 1630.0        # must match the rig (sim_rig actuator.*)
-    lead_m_per_rev: 0.005               # piston speed from a motor speed command
+    rig_file: rig.yaml                  # lever arm, lead, moment gain (a value here overrides)
     piston_speed_source: state          # state (his_piston velocity, else command), command, none
     max_extrapolation_s: 0.05           # then the piston is held
     piston_range_m: 0.1                 # positions beyond +/- this are refused

@@ -3,6 +3,7 @@
 sim_rig:
   ros__parameters:
     model_file: models/paper_t0.yaml   # plant, looked up in this config folder
+    rig_file: rig.yaml                 # lever arm, lead, moment gain, end stops, motor limit
     plant: transfer_function           # or half_car: the 8-state half-car below (eq. 1-5)
     physics_rate_hz: 1000.0
     publish_rate_hz: 200.0             # LVDT sampling and every other output
@@ -12,19 +13,14 @@ sim_rig:
     lockstep: false                    # sim time: wait for the command of each sample
     lockstep_timeout_s: 0.1            # wall seconds, then step on (counted as a miss)
     future_stamp_tolerance_s: 0.02     # commands/disturbances stamped further ahead: refused
-    actuator:                          # (interp.) motor + 5 mm/rev ball screw
+    actuator:                          # (interp.) lead, gain, stops, max speed: rig.yaml
       speed_time_constant_s: 0.01
-      max_speed_rad_s: 314.0           # 3000 rpm
-      lead_m_per_rev: 0.005
-      travel_limit_m: 0.04
-      moment_gain_nm_per_m: 1630.0     # g*km = 1.3e-3 kN*m/rad in the paper's units
       command_timeout_s: 0.1
     circuit:                           # (interp.)
       precharge_pa: 200000.0
       roll_pressure_pa_per_rad: 590000.0
       moment_per_pressure_m3: 0.0008
     lvdt:
-      lever_arm_m: 0.5
       sensitivity_v_per_m: 100.0       # +/-10 V over +/-0.1 m
       offset_v: 0.0
       stroke_m: 0.1

@@ -32,7 +32,8 @@ from his_control.core.estimation import RollEstimate, RollEstimatorParams
 from his_control.core.lti import FloatArray, TransferFunction
 from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model, model_from_text
-from his_control.core.params import flat_fields, from_flat, load_node_yaml
+from his_control.core.params import flat_fields, from_flat
+from his_control.core.rig_description import load_node_config
 from his_control.recording.bag_reader import Bag, BagDecodeError
 from his_control.resources import config_path
 from his_control.core.units import NS, stamp_ns
@@ -123,7 +124,7 @@ def chain_params_of(bag: Bag) -> tuple[ChainParams, TransferFunction, str]:
             flat[node] = dict(values)
         else:
             sources.append(f'config/{filename}')
-            flat[node] = load_node_yaml(config_path(filename), node)
+            flat[node] = load_node_config(config_path(filename), node)
     params = ChainParams(
         lvdt_left=from_flat(LvdtDriverParams, {**_section(flat['lvdt_left'], LvdtDriverParams),
                                                'side': 'left'}),

@@ -26,7 +26,8 @@ from his_control.core.estimation import RollEstimatorParams
 from his_control.core.lqr import LqrDesignParams
 from his_control.core.lti import TransferFunction, observability_form, simulate
 from his_control.core.model_io import PlantModel, load_model
-from his_control.core.params import from_flat, load_node_yaml
+from his_control.core.params import from_flat
+from his_control.core.rig_description import load_node_config
 from his_control.resources import config_path
 from his_control.analysis.plotting import pyplot
 
@@ -180,11 +181,11 @@ def identification_section(out: Path, ident: Identification) -> tuple[list[str],
                              'damping': z0}
     shutil.copy(ident.open_loop / 'bode.png', out / 'fvi_open_loop.png')
     lines += ['![open-loop Bode: FVI points, fit, paper T0](fvi_open_loop.png)', '']
-    ctrl = load_node_yaml(config_path('lqr_controller.yaml'), 'lqr_controller')
+    ctrl = load_node_config(config_path('lqr_controller.yaml'), 'lqr_controller')
     design = from_flat(LqrDesignParams, {k[len('design.'):]: v for k, v in ctrl.items()
                                          if k.startswith('design.')})
     est = from_flat(RollEstimatorParams,
-                    load_node_yaml(config_path('roll_estimator.yaml'), 'roll_estimator'))
+                    load_node_config(config_path('roll_estimator.yaml'), 'roll_estimator'))
     results = design_both(model, design, est, 200.0)
     lines += ['## LQR designed from the identified model', '',
               '| preset | gains K (paper units) | paper eq. 8 / 10 | LQG closed-loop poles '

@@ -24,7 +24,8 @@ from his_control.core.estimation import RollEstimatorParams, RollKalmanFilter
 from his_control.core.lqr import LqgLoop, LqrDesign, LqrDesignParams, design_lqr, lqg_loop
 from his_control.core.lti import TransferFunction
 from his_control.core.model_io import PlantModel, load_model
-from his_control.core.params import from_flat, load_node_yaml
+from his_control.core.params import from_flat
+from his_control.core.rig_description import load_node_config
 from his_control.resources import config_path
 from his_control.analysis.plotting import pyplot
 
@@ -189,10 +190,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--sample-rate must be a positive number of Hz')
     try:
         out = plan_output_dir(args.out or Path('report') / 'design', default=args.out is None)
-        ctrl = load_node_yaml(config_path(args.controller_config), 'lqr_controller', _warn)
+        ctrl = load_node_config(config_path(args.controller_config), 'lqr_controller', _warn)
         design_params = from_flat(LqrDesignParams, {k[len('design.'):]: v for k, v in
                                                     ctrl.items() if k.startswith('design.')})
-        est = from_flat(RollEstimatorParams, load_node_yaml(
+        est = from_flat(RollEstimatorParams, load_node_config(
             config_path(args.estimator_config), 'roll_estimator', _warn))
         model_file = args.model or ctrl.get('model_file', 'models/paper_t0.yaml')
         model = load_model(config_path(model_file))

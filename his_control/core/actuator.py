@@ -20,6 +20,10 @@ import numpy as np
 
 from his_control.core.lti import StateSpace, TransferFunction, observability_form
 from his_control.core.params import Params, param
+from his_control.core.rig_description import RigDescription
+
+#: the rig description's defaults (config/rig.yaml states the rig's own values)
+RIG = RigDescription()
 
 
 @dataclass(frozen=True)
@@ -28,13 +32,17 @@ class ActuatorParams(Params):
 
     speed_time_constant_s: float = param(0.01, 'motor speed loop, first-order time constant',
                                          lo=1e-4, hi=1.0)
-    max_speed_rad_s: float = param(314.0, 'motor speed limit (314 rad/s = 3000 rpm)',
+    max_speed_rad_s: float = param(RIG.max_speed_rad_s, 'motor speed limit (314 rad/s = '
+                                   '3000 rpm)',
                                    lo=0.0, lo_open=True, hi=5000.0)
-    lead_m_per_rev: float = param(0.005, 'ball-screw lead: piston travel per motor turn',
+    lead_m_per_rev: float = param(RIG.lead_m_per_rev, 'ball-screw lead: piston travel per '
+                                  'motor turn',
                                   lo=0.0, lo_open=True, hi=0.1)
-    travel_limit_m: float = param(0.04, 'piston end stops, either side of centre',
+    travel_limit_m: float = param(RIG.travel_limit_m, 'piston end stops, either side of '
+                                  'centre',
                                   lo=0.0, lo_open=True, hi=1.0)
-    moment_gain_nm_per_m: float = param(1630.0, 'anti-roll moment per metre of piston travel',
+    moment_gain_nm_per_m: float = param(RIG.moment_gain_nm_per_m, 'anti-roll moment per metre '
+                                        'of piston travel',
                                         lo=0.0, lo_open=True, hi=1e7)
     command_timeout_s: float = param(0.1, 'a speed command older than this is stale: the '
                                      'motor is commanded to stop', lo=1e-3, hi=10.0)

@@ -25,7 +25,11 @@ from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lqr import LqrDesign, LqrDesignParams, design_lqr
 from his_control.core.lti import TransferFunction
 from his_control.core.params import Params, nested, param
+from his_control.core.rig_description import RigDescription
 from his_control.core.units import NS
+
+#: the rig description's defaults (config/rig.yaml states the rig's own values)
+RIG = RigDescription()
 
 
 @dataclass(frozen=True)
@@ -36,8 +40,13 @@ class LqrControllerParams(Params):
                             'from (the paper T0 or an FVI result)')
     mode: str = param('passive', 'passive: actuator held; active: LQR drives the motor',
                       choices=('passive', 'active'))
+    rig_file: str = param('rig.yaml', 'rig description file (relative paths are looked up '
+                          'in the package config folder): the defaults of design.lead_m_per_rev, '
+                          'design.moment_gain_nm_per_m and max_speed_rad_s; read at start',
+                          read_only=True)
     design: LqrDesignParams = nested(LqrDesignParams)
-    max_speed_rad_s: float = param(314.0, 'command saturation', lo=0.0, lo_open=True,
+    max_speed_rad_s: float = param(RIG.max_speed_rad_s, 'command saturation (default: the '
+                                   'rig\'s motor limit)', lo=0.0, lo_open=True,
                                    hi=5000.0)
     travel_limit_m: float = param(0.035, 'soft travel limit (inside the end stops)',
                                   lo=0.0, lo_open=True, hi=1.0)

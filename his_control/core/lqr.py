@@ -31,6 +31,10 @@ from numpy.typing import NDArray
 from his_control.core.errors import ConfigError, ModelError
 from his_control.core.lti import FloatArray, TransferFunction, observability_form
 from his_control.core.params import Params, param
+from his_control.core.rig_description import RigDescription
+
+#: the rig description's defaults (config/rig.yaml states the rig's own values)
+RIG = RigDescription()
 
 #: Q diagonals of the paper for a 2nd-order plant (eq. 7 and 9): [x_a, q, phi, int phi].
 PRESETS: dict[str, tuple[float, float, float, float]] = {
@@ -55,10 +59,11 @@ class LqrDesignParams(Params):
     r: float = param(1.0, 'weight R on the motor speed command', lo=0.0, lo_open=True, hi=1e9)
     design_units: str = param('paper', 'units Q weights the states in: paper (deg, kN*m, '
                               'mm) or si (rad, N*m, m)', choices=tuple(DESIGN_UNITS))
-    moment_gain_nm_per_m: float = param(1630.0, 'actuator anti-roll moment per m of piston '
-                                        'travel (must match the rig)', lo=0.0, lo_open=True,
-                                        hi=1e7)
-    lead_m_per_rev: float = param(0.005, 'ball-screw lead (must match the rig)', lo=0.0,
+    moment_gain_nm_per_m: float = param(RIG.moment_gain_nm_per_m, 'actuator anti-roll moment '
+                                        'per m of piston travel (default: the rig file)',
+                                        lo=0.0, lo_open=True, hi=1e7)
+    lead_m_per_rev: float = param(RIG.lead_m_per_rev, 'ball-screw lead (default: the rig '
+                                  'file)', lo=0.0,
                                   lo_open=True, hi=0.1)
 
     def check(self) -> None:

@@ -254,7 +254,9 @@ def load_node_yaml(path: str | Path, node_name: str,
 
     Accepts the node name with or without a leading slash, and the ``/**`` wildcard. A file
     that cannot be read, is not YAML, is not a mapping of node names, or has no section for
-    ``node_name`` raises ConfigError (one line: the file and the reason). A section whose key
+    ``node_name`` raises ConfigError (one line: the file and the reason). What the file says
+    only: :func:`his_control.core.rig_description.load_node_config` adds the rig file's
+    constants (what the node runs with). A section whose key
     looks like a misspelling of ``node_name`` (:func:`misspelled_sections`) is reported, one
     line each, to ``warn`` (default: ``warnings.warn`` with :class:`ParamFileWarning`).
     """

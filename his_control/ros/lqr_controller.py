@@ -69,7 +69,8 @@ class LqrControllerNode(ManagedNode):
         self._refusals = RefusalLog(self.get_logger())
         self._wanted: dict[int, tuple[str, ...]] = {}
         self._age: list[float] = []           # estimate age at command time, s, per period
-        self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign)
+        self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign,
+                                    rig_node='lqr_controller')
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         # On the steady clock: /diagnostics must not go silent when sim time stalls (no
         # /clock yet, or the clock source gone).

@@ -31,7 +31,9 @@ from rclpy.parameter import Parameter
 from his_control.core.errors import ConfigError, HisControlError
 from his_control.core.params import (Params, flat_fields, from_flat, misspelled_sections,
                                      read_only_names, to_flat)
+from his_control.core.rig_description import load_rig, rig_defaults
 from his_control.core.yaml_io import YamlError, load_yaml_file
+from his_control.resources import config_path
 
 P = TypeVar('P', bound=Params)
 
@@ -216,12 +218,16 @@ class ParamBinding(Generic[P]):
     def __init__(self, node: Node, cls: type[P], prefix: str = '',
                  read_only: tuple[str, ...] = (),
                  on_change: Callable[[P, P], None] | None = None,
-                 refuse_unknown: bool = True) -> None:
+                 refuse_unknown: bool = True, rig_node: str | None = None) -> None:
         """Declare and read ``cls``'s fields on ``node``.
 
         ``refuse_unknown``: a name given to the node that it has not declared by now (its
         own parameters come first, the binding last) is refused with ConfigError instead of
         ignored, as rclpy would; pass False when other parameters are declared later.
+        ``rig_node``: the node models the rig (a key of
+        :data:`his_control.core.rig_description.RIG_PARAMETERS`): its ``rig_file`` field is
+        declared and read first, and the rig constants it names are the defaults of the
+        parameters that the node's own file or ``-p`` does not set.
         """
         self._node = node
         self._cls = cls
@@ -229,9 +235,17 @@ class ParamBinding(Generic[P]):
         self._on_change = on_change
         defaults = to_flat(cls(), prefix)
         descs = descriptors(cls, prefix, read_only)
+        if rig_node is not None:
+            name = prefix + 'rig_file'
+            node.declare_parameter(name, defaults[name], descs[name])
+            rig_file = str(node.get_parameter(name).value)
+            defaults.update(rig_defaults(rig_node, load_rig(config_path(rig_file))))
         values: dict[str, Any] = {}
         for name, default in defaults.items():
             desc = descs[name]
+            if node.has_parameter(name):        # rig_file, declared above
+                values[name] = _plain(node.get_parameter(name).value)
+                continue
             if isinstance(default, list):
                 # A list default may be empty, from which rclpy cannot infer the type:
                 # declare it typed, then give it the default unless the launch set it.

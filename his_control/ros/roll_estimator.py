@@ -49,7 +49,8 @@ class RollEstimatorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('roll_estimator', **kwargs)
-        self.binding = ParamBinding(self, RollEstimatorParams, on_change=self._check_change)
+        self.binding = ParamBinding(self, RollEstimatorParams, on_change=self._check_change,
+                                    rig_node='roll_estimator')
         p = self.binding.value
         model_path = config_path(p.model_file)
         self.core = RollEstimator(p, load_model(model_path).si())

@@ -50,7 +50,8 @@ class SimRigNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('sim_rig', **kwargs)
-        self.binding = ParamBinding(self, SimRigParams, on_change=self._check_change)
+        self.binding = ParamBinding(self, SimRigParams, on_change=self._check_change,
+                                    rig_node='sim_rig')
         p = self.binding.value
         if p.publish_clock and self.get_parameter('use_sim_time').value:
             raise ConfigError('publish_clock: the rig is the clock source; do not set '

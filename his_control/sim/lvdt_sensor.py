@@ -11,6 +11,10 @@ import numpy as np
 
 from his_control.core.errors import ConfigError
 from his_control.core.params import Params, param
+from his_control.core.rig_description import RigDescription
+
+#: the rig description's defaults (config/rig.yaml states the rig's own values)
+RIG = RigDescription()
 
 FAULT_MODES = ('none', 'nan', 'inf', 'stuck', 'spike', 'dropout', 'out_of_stroke')
 
@@ -19,8 +23,8 @@ FAULT_MODES = ('none', 'nan', 'inf', 'stuck', 'spike', 'dropout', 'out_of_stroke
 class LvdtSimParams(Params):
     """The two simulated LVDTs: mounting, transfer (V per m), noise and output rail."""
 
-    lever_arm_m: float = param(0.5, 'distance of each LVDT from the roll centre (half track)',
-                               lo=0.01, hi=5.0)
+    lever_arm_m: float = param(RIG.lever_arm_m, 'distance of each LVDT from the roll centre '
+                               '(half track)', lo=0.01, hi=5.0)
     sensitivity_v_per_m: float = param(100.0, 'LVDT output per metre of displacement',
                                        lo=1e-3, hi=1e6)
     offset_v: float = param(0.0, 'LVDT output at zero displacement', lo=-100.0, hi=100.0)

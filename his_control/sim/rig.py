@@ -65,6 +65,10 @@ class SimRigParams(Params):
 
     model_file: str = param('models/paper_t0.yaml', 'plant model file (relative paths are '
                             'looked up in the package config folder)', read_only=True)
+    rig_file: str = param('rig.yaml', 'rig description file (lever arm, lead, moment gain, end '
+                          'stops, motor limit; relative paths are looked up in the package '
+                          'config folder): the defaults of the rig constants; read at start',
+                          read_only=True)
     plant: str = param('transfer_function', 'transfer_function: the model file; half_car: '
                        'the 8-state roll-plane half-car (half_car.*), model file unused',
                        choices=PLANTS, read_only=True)

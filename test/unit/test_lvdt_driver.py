@@ -17,6 +17,7 @@ from his_control.core.lvdt.checks import FAULTS, LvdtChecker, LvdtVerdict
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
 from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
 from his_control.core.params import from_flat, load_node_yaml
+from his_control.core.rig_description import load_node_config
 from his_control.core.units import NS
 from his_control.io.iio import IioReader
 from his_control.io.serial_daq import SerialLine, SerialLineParser, SerialPortReader, spread_stamps
@@ -121,7 +122,7 @@ def test_a_polynomial_monotonic_only_outside_full_scale_is_accepted() -> None:
 
 # --- parameters ----------------------------------------------------------------------------
 def test_defaults_match_the_simulated_rig() -> None:
-    sim = from_flat(SimRigParams, load_node_yaml(CONFIG / 'sim_rig.yaml', 'sim_rig'))
+    sim = from_flat(SimRigParams, load_node_config(CONFIG / 'sim_rig.yaml', 'sim_rig'))
     p = LvdtDriverParams()
     assert 1.0 / p.calibration.gain_m_per_v == pytest.approx(sim.lvdt.sensitivity_v_per_m)
     assert p.calibration.offset_v == sim.lvdt.offset_v

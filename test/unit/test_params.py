@@ -10,6 +10,7 @@ import yaml
 from his_control.core.actuator import ActuatorParams
 from his_control.core.errors import ConfigError
 from his_control.core.params import flat_fields, from_flat, load_node_yaml, to_flat
+from his_control.core.rig_description import load_node_config
 from his_control.sim.rig import SimRigParams
 
 CONFIG = Path(__file__).resolve().parents[2] / 'config'
@@ -51,7 +52,7 @@ def test_frozen() -> None:
 
 
 def test_shipped_sim_rig_yaml_loads_with_matching_types() -> None:
-    values = load_node_yaml(CONFIG / 'sim_rig.yaml', 'sim_rig')
+    values = load_node_config(CONFIG / 'sim_rig.yaml', 'sim_rig')     # with rig.yaml
     fields = flat_fields(SimRigParams)
     defaults = to_flat(SimRigParams())
     assert set(values) == set(fields), 'the YAML should list every parameter'

@@ -5,6 +5,10 @@ from dataclasses import dataclass, fields
 
 from his_control.core.errors import ConfigError
 from his_control.core.params import Params, param
+from his_control.core.rig_description import RigDescription
+
+#: the rig description's defaults (config/rig.yaml states the rig's own values)
+RIG = RigDescription()
 
 
 #: Default measured-roll noise, 1 sigma (rad), set for the simulated rig's two LVDTs
@@ -22,13 +26,19 @@ class RollEstimatorParams(Params):
     model_file: str = param('models/paper_t0.yaml', 'plant model file (relative paths are '
                             'looked up in the package config folder); read at start only',
                             read_only=True)
-    lever_arm_m: float = param(0.5, 'distance of each LVDT from the roll centre; must match '
-                               'the rig', lo=0.01, hi=5.0, read_only=True)
-    moment_gain_nm_per_m: float = param(1630.0, 'anti-roll moment of the HIS actuator per '
-                                        'metre of piston travel; must match the rig',
+    rig_file: str = param('rig.yaml', 'rig description file (lever arm, lead, moment gain, end '
+                          'stops, motor limit; relative paths are looked up in the package '
+                          'config folder): the defaults of the rig constants; read at start',
+                          read_only=True)
+    lever_arm_m: float = param(RIG.lever_arm_m, 'distance of each LVDT from the roll centre '
+                               '(default: the rig file)', lo=0.01, hi=5.0, read_only=True)
+    moment_gain_nm_per_m: float = param(RIG.moment_gain_nm_per_m, 'anti-roll moment of the '
+                                        'HIS actuator per metre of piston travel (default: '
+                                        'the rig file)',
                                         lo=0.0, lo_open=True, hi=1e7, read_only=True)
-    lead_m_per_rev: float = param(0.005, 'ball-screw lead: piston travel per motor turn '
-                                  '(piston speed from a motor speed command)',
+    lead_m_per_rev: float = param(RIG.lead_m_per_rev, 'ball-screw lead: piston travel per '
+                                  'motor turn (piston speed from a motor speed command; '
+                                  'default: the rig file)',
                                   lo=0.0, lo_open=True, hi=0.1, read_only=True)
     piston_speed_source: str = param('state', 'speed used to extrapolate the piston past its '
                                      'last sample: state (his_piston velocity, else the '
