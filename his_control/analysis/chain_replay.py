@@ -34,7 +34,7 @@ from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model, model_from_text
 from his_control.core.params import flat_fields, from_flat
 from his_control.core.rig_description import load_node_config
-from his_control.recording.bag_reader import Bag, BagDecodeError
+from his_control.recording.bag_reader import Bag, BagDecodeError, joint_field
 from his_control.resources import config_path
 from his_control.core.units import NS, stamp_ns
 
@@ -146,15 +146,6 @@ def chain_params_of(bag: Bag) -> tuple[ChainParams, TransferFunction, str]:
     return params, plant.si(), f'{" and ".join(where)}, {model_source}'
 
 
-def _joint(msg: Any, joint: str, field_name: str) -> float | None:
-    names = list(msg.name)
-    if joint not in names:
-        return None
-    values = getattr(msg, field_name)
-    i = names.index(joint)
-    return float(values[i]) if i < len(values) else None
-
-
 def _stamp(msg: Any) -> int:
     return stamp_ns(msg.header.stamp)
 
@@ -210,8 +201,8 @@ def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
         t_ns = _stamp(msg)
         before = chain.last_estimate
         if topic == 'actuator/state':
-            piston = _joint(msg, 'his_piston', 'position')
-            speed = _joint(msg, 'his_piston', 'velocity')
+            piston = joint_field(msg, 'his_piston', 'position')
+            speed = joint_field(msg, 'his_piston', 'velocity')
             if piston is None or not math.isfinite(piston):
                 continue
             try:
@@ -233,8 +224,8 @@ def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
     recorded_valid: list[tuple[int, float]] = []
     for m in bag.on(bag.topic_name('roll/estimate') or 'roll/estimate'):
         msg = bag.decode(m)
-        roll_rec, ok = _joint(msg, 'roll', 'position'), _joint(msg, 'estimate_valid',
-                                                               'position')
+        roll_rec = joint_field(msg, 'roll', 'position')
+        ok = joint_field(msg, 'estimate_valid', 'position')
         if roll_rec is None:
             continue
         recorded_est.append((_stamp(msg), roll_rec))
@@ -243,7 +234,7 @@ def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
     recorded_cmd: list[tuple[int, float]] = []
     for m in bag.on(bag.topic_name('actuator/speed_cmd') or 'actuator/speed_cmd'):
         msg = bag.decode(m)
-        speed_rec = _joint(msg, 'his_motor', 'velocity')
+        speed_rec = joint_field(msg, 'his_motor', 'velocity')
         if speed_rec is not None:
             recorded_cmd.append((_stamp(msg), speed_rec))
     offline_roll = {int(t): float(r) for t, r in zip(stamps, roll)}

@@ -47,7 +47,8 @@ from his_control.core.errors import HisControlError
 from his_control.core.lvdt.geometry import roll_from_displacements
 from his_control.core import paper
 from his_control.core.metrics import ResponseMetrics, response_metrics
-from his_control.recording.bag_reader import Bag, BagDecodeError, BagReadError, read_bag
+from his_control.recording.bag_reader import (Bag, BagDecodeError, BagReadError, joint_field,
+                                              read_bag)
 from his_control.analysis.plotting import pyplot
 from his_control.core.units import NS, stamp_ns
 
@@ -145,15 +146,6 @@ def _stamp_ns(msg: Any, fallback: int) -> int:
     return t if t > 0 else fallback
 
 
-def _joint(msg: Any, joint: str, field_name: str) -> float | None:
-    names = list(msg.name)
-    if joint not in names:
-        return None
-    values = list(getattr(msg, field_name))
-    i = names.index(joint)
-    return float(values[i]) if i < len(values) else None
-
-
 def _decoded(bag: Bag, topic: str, notes: list[str]) -> list[tuple[int, Any]]:
     name = bag.topic_name(topic)
     if name is None:
@@ -173,7 +165,7 @@ def _decoded(bag: Bag, topic: str, notes: list[str]) -> list[tuple[int, Any]]:
 def _joint_series(msgs: list[tuple[int, Any]], joint: str, field_name: str) -> Series | None:
     pairs = []
     for log_ns, msg in msgs:
-        v = _joint(msg, joint, field_name)
+        v = joint_field(msg, joint, field_name)
         if v is not None and math.isfinite(v):
             pairs.append((_stamp_ns(msg, log_ns), v))
     return Series.of(pairs) if pairs else None

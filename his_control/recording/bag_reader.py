@@ -347,3 +347,15 @@ def recover_bag(src: str | Path, dst: str | Path) -> Bag:
         for m in bag.messages:
             out.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.sequence)
     return bag
+
+
+def joint_field(msg: Any, joint: str, field_name: str) -> float | None:
+    """``field_name`` ('position', 'velocity', 'effort') of ``joint`` in a decoded JointState,
+    or None where the joint or its value is not there (recorded data is read as it is; the
+    live nodes check theirs with :func:`his_control.ros.msgs.joint_values`)."""
+    names = list(msg.name)
+    if joint not in names:
+        return None
+    values = getattr(msg, field_name)
+    i = names.index(joint)
+    return float(values[i]) if i < len(values) else None
