@@ -94,8 +94,8 @@ def load_node_config(path: str | Path, node_name: str,
                      warn: Callable[[str], None] | None = None) -> dict[str, Any]:
     """What ``node_name`` runs with from its parameter file ``path``, flattened: the file's
     ``ros__parameters`` (:func:`load_node_yaml`) over, for a node that models the rig, the
-    constants of the rig file it names (``rig_file``: absolute; else beside ``path``; else in
-    the package config folder, where the node itself looks)."""
+    constants of the rig file it names (``rig_file``, found as the node finds it:
+    :func:`his_control.resources.config_path`)."""
     from his_control.resources import config_path
     params = load_node_yaml(path, node_name, warn)
     node = node_name.lstrip('/')
@@ -104,8 +104,4 @@ def load_node_config(path: str | Path, node_name: str,
     rig_file = params.get('rig_file', RIG_FILE)
     if not isinstance(rig_file, str):
         raise ConfigError(f'parameter file {path}: rig_file must be a file name')
-    candidate = Path(rig_file)
-    if not candidate.is_absolute():
-        beside = Path(path).parent / candidate
-        candidate = beside if beside.is_file() else config_path(rig_file)
-    return {**rig_defaults(node, load_rig(candidate)), **params}
+    return {**rig_defaults(node, load_rig(config_path(rig_file))), **params}

@@ -31,12 +31,14 @@ def test_node_files_leave_the_rig_constants_to_the_rig_file(node: str) -> None:
         assert values[name] == rig[field], name
 
 
-def test_a_node_file_overrides_and_a_rig_file_beside_it_is_read(tmp_path: Path) -> None:
-    (tmp_path / 'rig.yaml').write_text('rig:\n  lever_arm_m: 0.6\n  lead_m_per_rev: 0.01\n')
+def test_a_node_file_overrides_and_names_its_rig_file(tmp_path: Path) -> None:
+    rig_file = tmp_path / 'my_rig.yaml'
+    rig_file.write_text('rig:\n  lever_arm_m: 0.6\n  lead_m_per_rev: 0.01\n')
     (tmp_path / 'sim_rig.yaml').write_text(
-        'sim_rig:\n  ros__parameters:\n    actuator:\n      lead_m_per_rev: 0.002\n')
+        f'sim_rig:\n  ros__parameters:\n    rig_file: {rig_file}\n'
+        '    actuator:\n      lead_m_per_rev: 0.002\n')
     values = load_node_config(tmp_path / 'sim_rig.yaml', 'sim_rig')
-    assert values['lvdt.lever_arm_m'] == 0.6            # the rig file beside it
+    assert values['lvdt.lever_arm_m'] == 0.6            # the rig file it names
     assert values['actuator.lead_m_per_rev'] == 0.002   # the node's own file wins
     assert values['actuator.travel_limit_m'] == 0.04    # not in that rig file: the default
     p = from_flat(SimRigParams, values)
