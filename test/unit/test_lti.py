@@ -1,12 +1,15 @@
 """Realisation and exact discretisation against scipy.signal, on T0 and other plants."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import scipy.signal as sig
 
 from his_control.core.errors import ModelError
-from his_control.core.lti import TransferFunction, observability_form, simulate, step_peak, zoh
+from his_control.core.lti import (TransferFunction, observability_form, simulate, step_peak,
+                                  van_loan_q, zoh)
 
 T0_NUM = [-97.64, 10630.0]
 T0_DEN = [1.0, 1.547, 176.7]
@@ -83,3 +86,23 @@ def test_freqresp_and_poles_of_t0() -> None:
     p = tf.poles()
     assert np.allclose(sorted(p.imag), [-13.2698, 13.2698], atol=1e-3)
     assert np.allclose(p.real, -0.7735, atol=1e-4)
+
+
+# --- discretisation -------------------------------------------------------------------------
+
+def test_van_loan_matches_closed_forms() -> None:
+    a, q, dt = 3.0, 2.5, 0.2
+    got = van_loan_q(np.array([[-a]]), np.array([[q]]), dt)[0, 0]
+    assert got == pytest.approx(q * (1.0 - math.exp(-2.0 * a * dt)) / (2.0 * a), rel=1e-12)
+    # Double integrator driven on its rate: Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]].
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    Qc = np.array([[0.0, 0.0], [0.0, q]])
+    dt = 7.0   # long: takes the doubling path (||A|| dt > 1)
+    expected = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+    np.testing.assert_allclose(van_loan_q(A, Qc, dt), expected, rtol=1e-11)
+
+
+def test_van_loan_long_step_stays_finite_and_converges() -> None:
+    a, q = 200.0, 1.0   # stiff: e^{a dt} overflows a single Van Loan exponential
+    got = van_loan_q(np.array([[-a]]), np.array([[q]]), 10.0)[0, 0]
+    assert got == pytest.approx(q / (2.0 * a), rel=1e-10)
