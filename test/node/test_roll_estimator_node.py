@@ -14,12 +14,13 @@ rclpy = pytest.importorskip('rclpy')
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from his_control.core.lvdt.geometry import displacements  # noqa: E402
-from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, joint_state, ns_to_stamp,  # noqa: E402
-                                  stamp_to_ns)
+from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, joint_state,  # noqa: E402
+                                  ns_to_stamp, stamp_to_ns)
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402
 
 NAMES = ['roll', 'estimate_valid', 'x1', 'x2', 'd']
@@ -44,6 +45,7 @@ class Probe:
         self.right = pub(PointStamped, 'lvdt/right/displacement', SENSOR_QOS)
         self.actuator = pub(JointState, 'actuator/state', STATE_QOS)
         self.command = pub(JointState, 'actuator/speed_cmd', STATE_QOS)
+        self.clock = pub(Clock, '/clock', CLOCK_QOS)
         self.sent: list[int] = []
 
     def now_ns(self) -> int:
@@ -87,6 +89,30 @@ class Probe:
             self.executor.spin_once(timeout_sec=0.001)
 
 
+def stream_on_sim_time(probe: Probe, est: RollEstimatorNode, samples: int, roll,
+                       rate_hz: float = 200.0, rng: np.random.Generator | None = None) -> None:
+    """``samples`` pairs (roll(t) + noise) and actuator states on the probe's own clock: the
+    estimator runs on sim time, the probe publishes ``/clock`` before each sample and waits
+    for that sample's estimate. A stalled machine stalls the clock too, so the estimator's
+    timeouts never see a gap the stream did not make (in real time a 1-2 s stall of this
+    process made predictions and then an invalid estimate)."""
+    period_ns = int(1e9 / rate_hz)
+    t0 = 1_000 * 1_000_000_000
+    clock = Clock()
+    clock.clock = ns_to_stamp(t0)
+    probe.clock.publish(clock)
+    assert spin_until(probe.executor, lambda: est.get_clock().now().nanoseconds >= t0, 10.0)
+    for k in range(1, samples + 1):
+        t = t0 + k * period_ns
+        clock.clock = ns_to_stamp(t)
+        probe.clock.publish(clock)
+        noise = rng.normal(0.0, 1.4e-4) if rng is not None else 0.0
+        probe.piston(t, 0.0)
+        probe.pair(t, roll(t / 1e9) + noise)
+        assert spin_until(probe.executor, lambda: any(
+            stamp_to_ns(m.header.stamp) >= t for m in probe.msgs['estimate'][-3:]), 10.0), k
+
+
 def make_estimator(ctx: Any, executor: Any, **overrides: Any) -> RollEstimatorNode:
     node = RollEstimatorNode(context=ctx, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()])
@@ -112,12 +138,12 @@ def wait_connected(executor: Any, probe: Probe) -> None:
 
 
 def test_estimate_follows_the_measurements(ros_context: Any, executor: Any) -> None:
-    # Long timeouts: a loaded test machine must not turn a late sample into predictions.
+    # On the probe's clock: a loaded test machine cannot turn a late sample into predictions.
     est = make_estimator(ros_context, executor, measurement_timeout_s=1.0,
-                         invalid_timeout_s=2.0)
+                         invalid_timeout_s=2.0, use_sim_time=True)
     probe = Probe(ros_context, executor)
     wait_connected(executor, probe)
-    probe.stream(1.5, lambda t: 0.02, rng=np.random.default_rng(1))
+    stream_on_sim_time(probe, est, 300, lambda t: 0.02, rng=np.random.default_rng(1))
     assert spin_until(executor, lambda: len(probe.msgs['estimate']) > 100
                       and len(probe.msgs['diag']) > 0, 5.0)
     last = probe.msgs['estimate'][-1]
