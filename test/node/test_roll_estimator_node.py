@@ -68,49 +68,41 @@ class Probe:
         self.actuator.publish(joint_state(t_ns, ['his_motor', 'his_piston'],
                                           [0.0, position_m], [0.0, speed_m_s], [0.0, 0.0]))
 
-    def stream(self, seconds: float, roll, rate_hz: float = 200.0,
-               rng: np.random.Generator | None = None) -> None:
-        """Publish pairs (roll(t) + noise) and actuator states at ``rate_hz`` while spinning.
 
-        Stamps are evenly spaced from now, whatever the scheduling: a late sample is sent
-        late, with its own stamp, as a driver would.
-        """
-        period_ns = int(1e9 / rate_hz)
-        t0 = self.now_ns()
-        start = time.monotonic()
-        k = 0
-        while time.monotonic() - start < seconds:
-            while k * period_ns <= (time.monotonic() - start) * 1e9:
-                t = t0 + k * period_ns
-                noise = rng.normal(0.0, 1.4e-4) if rng is not None else 0.0
-                self.piston(t, 0.0)
-                self.pair(t, roll(t / 1e9) + noise)
-                k += 1
-            self.executor.spin_once(timeout_sec=0.001)
+SIM_T0_NS = 1_000 * 1_000_000_000      #: where the probe's clock starts
 
 
 def stream_on_sim_time(probe: Probe, est: RollEstimatorNode, samples: int, roll,
-                       rate_hz: float = 200.0, rng: np.random.Generator | None = None) -> None:
+                       rate_hz: float = 200.0, rng: np.random.Generator | None = None,
+                       t0: int = SIM_T0_NS) -> int:
     """``samples`` pairs (roll(t) + noise) and actuator states on the probe's own clock: the
     estimator runs on sim time, the probe publishes ``/clock`` before each sample and waits
     for that sample's estimate. A stalled machine stalls the clock too, so the estimator's
     timeouts never see a gap the stream did not make (in real time a 1-2 s stall of this
-    process made predictions and then an invalid estimate)."""
+    process made predictions and then an invalid estimate). Starts after ``t0``; returns the
+    last sample's stamp."""
     period_ns = int(1e9 / rate_hz)
-    t0 = 1_000 * 1_000_000_000
-    clock = Clock()
-    clock.clock = ns_to_stamp(t0)
-    probe.clock.publish(clock)
-    assert spin_until(probe.executor, lambda: est.get_clock().now().nanoseconds >= t0, 10.0)
+    advance_clock(probe, est, t0)
+    t = t0
     for k in range(1, samples + 1):
         t = t0 + k * period_ns
-        clock.clock = ns_to_stamp(t)
-        probe.clock.publish(clock)
+        advance_clock(probe, est, t)
         noise = rng.normal(0.0, 1.4e-4) if rng is not None else 0.0
         probe.piston(t, 0.0)
         probe.pair(t, roll(t / 1e9) + noise)
         assert spin_until(probe.executor, lambda: any(
             stamp_to_ns(m.header.stamp) >= t for m in probe.msgs['estimate'][-3:]), 10.0), k
+    return t
+
+
+def advance_clock(probe: Probe, est: RollEstimatorNode, t_ns: int) -> None:
+    """Publish ``/clock`` = ``t_ns`` and spin until the estimator's clock has it (its sim-time
+    timers then fire)."""
+    clock = Clock()
+    clock.clock = ns_to_stamp(t_ns)
+    probe.clock.publish(clock)
+    assert spin_until(probe.executor, lambda: est.get_clock().now().nanoseconds >= t_ns, 10.0)
+    probe.executor.spin_once(timeout_sec=0.0)
 
 
 def make_estimator(ctx: Any, executor: Any, **overrides: Any) -> RollEstimatorNode:
@@ -183,12 +175,19 @@ def test_estimate_follows_the_measurements(ros_context: Any, executor: Any) -> N
 
 
 def test_gap_predicts_then_flags_invalid(ros_context: Any, executor: Any) -> None:
-    make_estimator(ros_context, executor, measurement_timeout_s=0.1, invalid_timeout_s=0.6)
+    # On the probe's clock: the gap is the one the probe makes, never a stall of the machine.
+    est = make_estimator(ros_context, executor, measurement_timeout_s=0.1,
+                         invalid_timeout_s=0.6, use_sim_time=True)
     probe = Probe(ros_context, executor)
     wait_connected(executor, probe)
-    probe.stream(0.8, lambda t: 0.01 * math.sin(2.0 * math.pi * 0.5 * t),
-                 rng=np.random.default_rng(2))
-    last_sent = probe.sent[-1]
+    last_sent = stream_on_sim_time(probe, est, 160,
+                                   lambda t: 0.01 * math.sin(2.0 * math.pi * 0.5 * t),
+                                   rng=np.random.default_rng(2))
+    assert last_sent == probe.sent[-1]
+    t = last_sent
+    while t < last_sent + 1_000_000_000:      # 1 s of the probe's clock without measurements
+        t += 5_000_000
+        advance_clock(probe, est, t)
     assert spin_until(executor, lambda: probe.msgs['estimate'] and any(
         stamp_to_ns(m.header.stamp) > last_sent + 900_000_000
         for m in probe.msgs['estimate']), 5.0)
@@ -210,7 +209,7 @@ def test_gap_predicts_then_flags_invalid(ros_context: Any, executor: Any) -> Non
     assert {stamp_to_ns(m.header.stamp) for m in probe.msgs['measured']} <= set(probe.sent)
     # Measurements again: the filter restarts (stale) and is valid after its warm-up.
     n_before = len(probe.msgs['estimate'])
-    probe.stream(1.0, lambda t: 0.0)
+    stream_on_sim_time(probe, est, 200, lambda t: 0.0, t0=t)
     assert spin_until(executor, lambda: any(
         m.position[1] == 1.0 for m in probe.msgs['estimate'][n_before:]), 3.0)
 
