@@ -278,9 +278,10 @@ def test_controller_refuses_an_unstable_model_and_keeps_driving(ros_context: Any
 
 def test_estimator_refuses_zero_noise_and_keeps_estimating(ros_context: Any,
                                                            executor: Any) -> None:
-    from test_roll_estimator_node import Probe, make_estimator, wait_connected
+    from test_roll_estimator_node import (Probe, make_estimator, stream_on_sim_time,
+                                          wait_connected)
     est = make_estimator(ros_context, executor, measurement_timeout_s=1.0,
-                         invalid_timeout_s=2.0)
+                         invalid_timeout_s=2.0, use_sim_time=True)
     probe = Probe(ros_context, executor)
     wait_connected(executor, probe)
     r = est.core.filter.R.copy()
@@ -289,7 +290,7 @@ def test_estimator_refuses_zero_noise_and_keeps_estimating(ros_context: Any,
     _refused(est, 'gate_sigma', 'wide', '')
     assert (est.core.filter.R == r).all()
     n = len(probe.msgs['estimate'])
-    probe.stream(0.5, lambda t: 0.01)
+    stream_on_sim_time(probe, est, 100, lambda t: 0.01)     # on the probe's clock
     assert spin_until(executor, lambda: len(probe.msgs['estimate']) > n + 10, 5.0)
     assert probe.msgs['estimate'][-1].position[1] == 1.0     # still valid
 
