@@ -36,7 +36,7 @@ def test_raw_range_unsigned_and_signed() -> None:
     assert raw_range(12, False) == (0, 4095)
     for bad in (0, 33, True):
         with pytest.raises(ConfigError, match='bits'):
-            raw_range(bad, False)       # type: ignore[arg-type]
+            raw_range(bad, False)
 
 
 def test_volts_raw_conversions_with_scale_and_offset() -> None:
