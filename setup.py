@@ -32,6 +32,7 @@ setup(
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/config/models', glob('config/models/*.yaml')),
+        ('share/' + PACKAGE + '/config/drives', glob('config/drives/*.eds')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
