@@ -470,6 +470,7 @@ class CanopenDrive:
                     self._statusword = statusword
             step = 'NMT operational'
             node.nmt.state = 'OPERATIONAL'
+            self._wait_operational()
         except (SdoAbortedError, SdoCommunicationError) as exc:
             raise DriveError(f'node {cfg.node_id}: configuring {step} failed: {exc}') from exc
         except DriveError:
@@ -481,6 +482,22 @@ class CanopenDrive:
         self._seen_hb, self._hb_stamp_ns = 0, now_ns
         self._seen_tpdo = {}
         self._tpdo_stamp_ns = {number: now_ns for number in self._tpdo_names}
+
+    def _wait_operational(self) -> None:
+        """Wait for a heartbeat that shows NMT operational (the start confirmed, the
+        heartbeat producer working); DriveError after heartbeat_timeout_s."""
+        cfg = self.config
+        deadline = time.monotonic() + cfg.heartbeat_timeout_s
+        with self._status_changed:
+            start_count = self._hb_count
+            while self._hb_count == start_count or self._nmt_state != _NMT_OPERATIONAL:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    seen = ('no heartbeat' if self._hb_count == start_count else
+                            f'heartbeat state {self._nmt_state}')
+                    raise DriveError(f'node {cfg.node_id}: not operational after NMT start '
+                                     f'({seen} within {cfg.heartbeat_timeout_s:g} s)')
+                self._status_changed.wait(remaining)
 
     def _scale(self, given: float, rated_index: int) -> float | None:
         """Per unit of 0x6077/0x6078: as given, else from the rated value (per mille)."""
@@ -580,9 +597,10 @@ class CanopenDrive:
     # -- Notifier thread --------------------------------------------------------------
 
     def _on_heartbeat(self, nmt_state: int) -> None:
-        with self._lock:
+        with self._status_changed:
             self._hb_count += 1
             self._nmt_state = nmt_state
+            self._status_changed.notify_all()
 
     def _on_emcy(self, entry: EmcyError) -> None:
         if entry.code & 0xFF00 == 0:

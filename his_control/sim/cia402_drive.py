@@ -32,7 +32,7 @@ from typing import Any
 
 import can
 import canopen
-from canopen.pdo import PdoMap
+from canopen.pdo import PdoBase, PdoMap, PdoMaps
 from canopen.sdo import SdoAbortedError
 
 from his_control.core.errors import ConfigError
@@ -69,6 +69,13 @@ def _clamp(value: int, limits: tuple[int, int]) -> int:
 
 def _wrap_int32(value: int) -> int:
     return (value + 2 ** 31) % 2 ** 32 - 2 ** 31
+
+
+def _maps(pdo: PdoBase) -> PdoMaps:
+    """A node's PDO maps (canopen types them optional; a node always has them)."""
+    if pdo.map is None:
+        raise ConfigError('the EDS defines no PDO of this kind')
+    return pdo.map
 
 
 def error_register_for(code: int) -> int:
@@ -139,7 +146,7 @@ class SimulatedCia402Drive:
         self._network[node_id] = self._node
         self._node.add_read_callback(self._on_read)
         self._node.add_write_callback(self._on_write)
-        for pdo_map in self._node.rpdo.map.values():
+        for pdo_map in _maps(self._node.rpdo).values():
             pdo_map.add_callback(self._on_rpdo)
         for sub, value in ((1, identity.vendor_id), (2, identity.product_code),
                            (3, identity.revision), (4, identity.serial)):
@@ -307,7 +314,7 @@ class SimulatedCia402Drive:
         with self._lock:
             if self._pdo_dirty and self._node.nmt.state == 'OPERATIONAL':
                 self._reload_pdos()
-            numbers = [n for n, m in self._node.tpdo.map.items()
+            numbers = [n for n, m in _maps(self._node.tpdo).items()
                        if only_index is None or any(v.index == only_index for v in m.map)]
             return self._send_tpdos(numbers)
 
@@ -325,7 +332,7 @@ class SimulatedCia402Drive:
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
-                due = [n for n in self._node.tpdo.map if self._tpdo_due.get(n, 0.0) <= now]
+                due = [n for n in _maps(self._node.tpdo) if self._tpdo_due.get(n, 0.0) <= now]
                 for number in due:
                     self._tpdo_due[number] = now + self._event_timer_s(number)
                 if due:
@@ -342,7 +349,7 @@ class SimulatedCia402Drive:
             self._reload_pdos()
         sent = 0
         for number in numbers:
-            pdo_map = self._node.tpdo.map.get(number)
+            pdo_map = _maps(self._node.tpdo).get(number)
             if pdo_map is None or not pdo_map.enabled or not pdo_map.map or \
                     (pdo_map.trans_type is not None and pdo_map.trans_type < 254):
                 continue
@@ -363,7 +370,7 @@ class SimulatedCia402Drive:
     def _reload_pdos(self) -> None:
         """Take the PDO configuration the master wrote (0x1400-0x1BFF) into the maps."""
         self._pdo_dirty = False
-        for pdo_map in (*self._node.rpdo.map.values(), *self._node.tpdo.map.values()):
+        for pdo_map in (*_maps(self._node.rpdo).values(), *_maps(self._node.tpdo).values()):
             self._unsubscribe_map(pdo_map)
             try:
                 pdo_map.read()
@@ -371,7 +378,7 @@ class SimulatedCia402Drive:
                 _LOG.warning('simulated drive %d: PDO configuration unusable: %s',
                              self.node_id, exc)
                 pdo_map.enabled = False
-        for pdo_map in self._node.tpdo.map.values():
+        for pdo_map in _maps(self._node.tpdo).values():
             self._unsubscribe_map(pdo_map)   # our own TPDOs are not for us
         self._tpdo_due = {}
 
