@@ -69,14 +69,20 @@ def test_frames_both_ways_and_a_third_client_sees_both(hub: CanHub) -> None:
         b.send(can.Message(arbitration_id=0x1ABCDEF0, data=b'', is_extended_id=True))
         got_b = recv_id(b, 0x123)
         assert bytes(got_b.data) == b'\x01\x02\xff' and not got_b.is_extended_id
-        got_a = recv_id(a, 0x1ABCDEF0)
-        assert got_a.is_extended_id and got_a.dlc == 0
         assert bytes(recv_id(c, 0x123).data) == b'\x01\x02\xff'
         recv_id(c, 0x1ABCDEF0)
-        # Not back to the sender, not to another channel: a marker frame from c arrives at
-        # a after everything a could have received, and a got nothing else.
+        # Not back to the sender, not to another channel: everything a receives up to a
+        # marker frame from c is b's frame (no echo of its own), in the order sent.
         c.send(can.Message(arbitration_id=0x7FF, data=b'\x00', is_extended_id=False))
-        assert recv_id(a, 0x7FF).data == b'\x00'
+        seen = []
+        deadline = time.monotonic() + WAIT_S
+        while 0x7FF not in seen and time.monotonic() < deadline:
+            msg = a.recv(0.5)
+            if msg is not None:
+                seen.append(msg.arbitration_id)
+                if msg.arbitration_id == 0x1ABCDEF0:
+                    assert msg.is_extended_id and msg.dlc == 0
+        assert seen == [0x1ABCDEF0, 0x7FF]
         assert other_channel.recv(0) is None
     finally:
         for bus in (a, b, c, other_channel):
