@@ -75,7 +75,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -85,6 +85,9 @@ from procstat import cpu_seconds, rss_bytes  # noqa: E402
 from his_control.core.params import load_node_yaml  # noqa: E402
 from his_control.resources import config_path  # noqa: E402
 from his_control.core.units import NS  # noqa: E402
+
+if TYPE_CHECKING:
+    from his_control.orchestration.harness import GraphProbe
 
 #: sim_rig's six 200 Hz outputs (one message per published sample)
 RIG_TOPICS = ('lvdt/left/raw', 'lvdt/right/raw', 'actuator/state', 'his/pressure/p1',
@@ -618,81 +621,20 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
 
 # --- running the graph ------------------------------------------------------------------------
 
-class Probe:
-    """The script's node: the rig's services, the latest /diagnostics of every node, the
-    recorder's ``messages_written`` of each of its diagnostics and, in sim time, the rig's
-    clock (``/clock``, best effort: only its newest value matters)."""
+def status_value(probe: GraphProbe, node: str, key: str) -> str | None:
+    """A value of the newest status of ``node`` (its status name: :data:`STATUS`)."""
+    return probe.value(STATUS[node], key)
 
-    def __init__(self, ctx: Any, sim_time: bool = False) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from std_srvs.srv import Trigger
-        self.trigger_type = Trigger
-        self.node = Node('soak_probe', context=ctx)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
-        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
-        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
-        self.latest: dict[str, dict[str, str]] = {}
-        self.recorder_written: list[int] = []
-        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS, self._on_diag,
-                                      QoSProfile(depth=100,
-                                                 reliability=ReliabilityPolicy.RELIABLE))
-        self.rig_ns: int | None = None          # the newest /clock heard (sim time only)
-        if sim_time:
-            from rosgraph_msgs.msg import Clock
-            self.node.create_subscription(Clock, '/clock', self._on_clock,
-                                          QoSProfile(depth=1,
-                                                     reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.pending: list[tuple[str, Any]] = []
-        self.answers: list[str] = []
 
-    def _on_diag(self, msg: Any) -> None:
-        for st in msg.status:
-            self.latest[st.name] = {kv.key: kv.value for kv in st.values}
-            self.latest[st.name]['message'] = st.message
-            if st.name == STATUS['mcap_recorder'] and \
-                    'messages_written' in self.latest[st.name]:
-                self.recorder_written.append(int(self.latest[st.name]['messages_written']))
-
-    def _on_clock(self, msg: Any) -> None:
-        t = int(msg.clock.sec) * NS + int(msg.clock.nanosec)
-        if self.rig_ns is None or t > self.rig_ns:
-            self.rig_ns = t
-
-    def value(self, node: str, key: str) -> str | None:
-        return self.latest.get(STATUS[node], {}).get(key)
-
-    def call(self, what: str, client: Any) -> None:
-        """Call a Trigger service without waiting; its answer is checked in spin()."""
-        self.pending.append((what, client.call_async(self.trigger_type.Request())))
-
-    def spin(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while True:
-            self.executor.spin_once(timeout_sec=max(0.0, min(0.05,
-                                                             deadline - time.monotonic())))
-            for what, fut in list(self.pending):
-                if fut.done():
-                    self.pending.remove((what, fut))
-                    res = fut.result()
-                    if not res.success:
-                        raise RuntimeError(f'{what} refused: {res.message}')
-                    self.answers.append(res.message)
-            if time.monotonic() >= deadline:
-                return
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.executor.shutdown()
+def recorder_written(probe: GraphProbe) -> list[int]:
+    """The recorder's ``messages_written`` of each of its statuses heard."""
+    return [int(d.values['messages_written']) for d in probe.diags_of(STATUS['mcap_recorder'])
+            if 'messages_written' in d.values]
 
 
 class RunClock:
     """The run's time line, seconds since :meth:`start`: the wall clock (real time) or the
-    rig's clock (sim time, the newest ``/clock`` the probe heard).
+    rig's clock (sim time: the harness's :class:`RigClock` on the newest ``/clock``).
 
     In sim time :meth:`check` raises when rig time stands still: less than ``progress_s`` of
     rig time in ``stall_s`` of wall time. A lock-stepped rig whose commands do not come
@@ -701,44 +643,38 @@ class RunClock:
     rig at a tenth of real time: 6 s of rig time a minute) is not.
     """
 
-    def __init__(self, probe: Probe, sim_time: bool, stall_s: float,
+    def __init__(self, probe: GraphProbe, sim_time: bool, stall_s: float,
                  progress_s: float = 1.0) -> None:
-        self.probe, self.sim_time = probe, sim_time
-        self.stall_s, self.progress_ns = stall_s, int(progress_s * NS)
+        from his_control.orchestration.harness import RigClock
+        self.probe = probe
+        self.rig = RigClock(probe, lambda: probe.rig_ns, stall_s, progress_s) \
+            if sim_time else None
         self.wall0 = 0.0
-        self.rig0_ns = 0
-        self._mark = (0, 0.0)                 # (rig ns, wall s) of the last progress
 
     def start(self) -> None:
         self.wall0 = time.monotonic()
-        if self.sim_time:
+        if self.rig is not None:
             if self.probe.rig_ns is None:
                 raise RuntimeError('no /clock heard from sim_rig')
-            self.rig0_ns = self.probe.rig_ns
-            self._mark = (self.rig0_ns, self.wall0)
+            self.rig.start()
 
-    def rig_ns(self) -> int:
-        """The newest rig time heard (sim time only)."""
-        return self.probe.rig_ns if self.probe.rig_ns is not None else self.rig0_ns
+    def span_ns(self) -> tuple[int, int] | None:
+        """The run's rig time span (sim time), or None."""
+        return None if self.rig is None else (self.rig.start_ns, self.rig.heard_ns())
 
     def now(self) -> float:
         """Seconds of the run: wall or rig."""
-        if not self.sim_time:
+        if self.rig is None:
             return time.monotonic() - self.wall0
-        return (self.rig_ns() - self.rig0_ns) / NS
+        return self.rig.elapsed_s()
 
     def check(self) -> None:
         """Sim time: RuntimeError if rig time has stood still for ``stall_s`` of wall time."""
-        if not self.sim_time:
-            return
-        wall, rig = time.monotonic(), self.rig_ns()
-        if rig - self._mark[0] >= self.progress_ns:
-            self._mark = (rig, wall)
-        elif wall - self._mark[1] > self.stall_s:
+        why = None if self.rig is None else self.rig.stalled()
+        if why is not None:
             raise RuntimeError(
-                f'rig time stood still: {(rig - self._mark[0]) / 1e6:.1f} ms of rig time in '
-                f'{wall - self._mark[1]:.0f} s of wall time, at {self.now():.2f} s of the run '
-                f'(rig lockstep_misses {self.probe.value("sim_rig", "lockstep_misses")})')
+                f'{why}, at {self.now():.2f} s of the run (rig lockstep_misses '
+                f'{status_value(self.probe, "sim_rig", "lockstep_misses")})')
 
 
 def rig_params(sim_time: bool) -> dict[str, object]:
@@ -782,7 +718,7 @@ def start_recorder(graph: Any, bag: Path, sim_time: bool) -> Any:
         'description': f'bench/soak.py: the closed loop at its default rate ({clock})'})
 
 
-def wait_ready(probe: Probe, graph: Any, timeout_s: float, recorder: bool = True,
+def wait_ready(probe: GraphProbe, graph: Any, timeout_s: float, recorder: bool = True,
                per_stage: bool = False) -> None:
     """Until the rig answers, the estimate tracks, the controller is active, all recorded.
 
@@ -795,12 +731,13 @@ def wait_ready(probe: Probe, graph: Any, timeout_s: float, recorder: bool = True
     def ready() -> tuple[bool, str]:
         if not (probe.drop.service_is_ready() and probe.reset.service_is_ready()):
             return False, 'sim_rig services'
-        if probe.value('roll_estimator', 'status') != 'tracking':
+        if status_value(probe, 'roll_estimator', 'status') != 'tracking':
             return False, 'roll_estimator tracking'
-        if probe.value('lqr_controller', 'lifecycle_active') != 'True' or \
-                probe.value('lqr_controller', 'mode') != 'active':
+        if status_value(probe, 'lqr_controller', 'lifecycle_active') != 'True' or \
+                status_value(probe, 'lqr_controller', 'mode') != 'active':
             return False, 'lqr_controller active'
-        if recorder and probe.value('mcap_recorder', 'topics') != str(len(LOOP_TOPICS)):
+        if recorder and status_value(probe, 'mcap_recorder', 'topics') != \
+                str(len(LOOP_TOPICS)):
             return False, f'mcap_recorder subscribed to all {len(LOOP_TOPICS)} topics'
         return True, ''
     while True:
@@ -812,10 +749,10 @@ def wait_ready(probe: Probe, graph: Any, timeout_s: float, recorder: bool = True
         if time.monotonic() > deadline:
             raise RuntimeError(f'timed out after {timeout_s:.0f} s waiting for {what}')
         graph.check_alive()
-        probe.spin(0.1)
+        probe.spin_for(0.1)
 
 
-def drain_recorder(probe: Probe, graph: Any, quiet_s: float = 30.0) -> None:
+def drain_recorder(probe: GraphProbe, graph: Any, quiet_s: float = 30.0) -> None:
     """With the loop stopped: until the recorder has written what it has received.
 
     Two of its diagnostics (once a second) in a row with no more written between them than
@@ -823,12 +760,12 @@ def drain_recorder(probe: Probe, graph: Any, quiet_s: float = 30.0) -> None:
     had not taken yet when it is stopped, and the soak would count that as lost. Gives up
     (the counts will show it) when no diagnostics of it come for ``quiet_s``.
     """
-    probe.spin(1.0)
-    start = len(probe.recorder_written)
+    probe.spin_for(1.0)
+    start = len(recorder_written(probe))
     seen, last_heard = start, time.monotonic()
     while time.monotonic() - last_heard < quiet_s:
-        probe.spin(0.1)
-        w = probe.recorder_written
+        probe.spin_for(0.1)
+        w = recorder_written(probe)
         if len(w) > seen:
             seen, last_heard = len(w), time.monotonic()
             if len(w) >= start + 2 and w[-1] - w[-2] <= 2:
@@ -842,6 +779,7 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
     from rclpy.context import Context
     from his_control.domains import claim_domain
     from his_control.orchestration.graph import Graph
+    from his_control.orchestration.harness import GraphProbe
 
     bag_path = work / 'bag'
     claim = claim_domain()
@@ -854,7 +792,7 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
     try:
         with Graph(claim.domain_id, work / 'logs') as graph:
             procs = start_loop(graph, bag_path, sim)
-            probe = Probe(ctx, sim)
+            probe = GraphProbe(ctx, graph, 'soak_probe', param_nodes=(), clock=sim)
             if sim:
                 # Start-up is no capacity test: each stage may take its time on a loaded
                 # machine, as long as the next one is reached within the timeout.
@@ -863,7 +801,7 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
                 wait_ready(probe, graph, 180.0, per_stage=True)
             else:
                 wait_ready(probe, graph, 90.0)
-            probe.spin(1.0)                     # the recorder's late matches settle
+            probe.spin_for(1.0)                 # the recorder's late matches settle
             pids = {n: p.popen.pid for n, p in procs.items()}
             cpu0 = {n: cpu_seconds(pid) for n, pid in pids.items()}
             t0_ns = time.time_ns()
@@ -883,25 +821,24 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
                     next_sample += args.sample_s
                 if now >= next_drop and now < duration - 1.0:
                     if resetting:
-                        probe.call('sim_rig/reset', probe.reset)
+                        probe.call_later('sim_rig/reset', probe.reset)
                     else:
-                        probe.call('sim_rig/drop_test', probe.drop)
+                        probe.call_later('sim_rig/drop_test', probe.drop)
                         drops += 1
                     resetting = not resetting
                     next_drop += args.drop_period / 2
                 graph.check_alive()
                 clock.check()
-                probe.spin(min(0.05, max(0.0, min(next_sample, next_drop) - clock.now())))
+                probe.spin_for(min(0.05, max(0.0, min(next_sample, next_drop) - clock.now())))
             t1_ns = time.time_ns()
-            if sim:
-                rig_span = (clock.rig0_ns, clock.rig_ns())
+            rig_span = clock.span_ns()
             end = clock.now()
             for n, pid in pids.items():
                 rss[n].append((end, rss_bytes(pid) / 1024))
             cpu = {n: cpu_seconds(pid) - cpu0[n] for n, pid in pids.items()}
             elapsed = time.monotonic() - clock.wall0
             run_s = end if sim else elapsed
-            probe.spin(0.3)
+            probe.spin_for(0.3)
             # The loop first, then the recorder: everything sent reaches the bag first.
             for n in ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
                       'lqr_controller'):

@@ -1,3 +1,4 @@
 """Orchestration: running the package's nodes as a graph of processes (the graph description,
-process start and stop, the operator that drives a running graph, the main job). Not nodes
-themselves; only the operator and the main job talk ROS."""
+process start and stop, the operator that drives a running graph, the harness that tests and
+benchmarks probe it with, the main job). Not nodes themselves; only the operator, the harness
+and the main job talk ROS."""

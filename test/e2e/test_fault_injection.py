@@ -41,23 +41,21 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import PointStamped, Vector3Stamped, WrenchStamped  # noqa: E402
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
 
 from his_control.core.params import load_node_yaml  # noqa: E402
 from his_control.domains import claim_domain  # noqa: E402
-from his_control.recording.bag_reader import Bag, read_bag, recover_bag  # noqa: E402
+from his_control.recording.bag_reader import (Bag, joint_field, read_bag,  # noqa: E402
+                                              recover_bag)
 from his_control.resources import config_path  # noqa: E402
 from his_control.orchestration.description import (SIM_TIME, lockstep_rig,  # noqa: E402
                                                    start_node)
 from his_control.orchestration.graph import Graph, NodeProcess  # noqa: E402
+from his_control.orchestration.harness import (Diag, GraphProbe,  # noqa: E402
+                                               RigClock, diag_of)
 from his_control.ros.msgs import SENSOR_QOS, stamp_to_ns  # noqa: E402
 from his_control.core.units import NS  # noqa: E402
 
@@ -83,32 +81,8 @@ RTF = 1.0
 SIM = SIM_TIME
 #: Wall time the rig's time may stand still before a wait fails (s).
 STALL_S = 60.0
-DEEP = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
 TOPICS_VALUES = ('lvdt/left/displacement', 'lvdt/right/displacement', 'roll/estimate',
                  'roll/measured', 'actuator/speed_cmd')
-
-
-def _finite(msg: Any) -> bool:
-    if isinstance(msg, JointState):
-        values = [*msg.position, *msg.velocity, *msg.effort]
-    elif isinstance(msg, Vector3Stamped):
-        values = [msg.vector.x, msg.vector.y, msg.vector.z]
-    else:
-        values = [msg.point.x, msg.point.y, msg.point.z]
-    return all(math.isfinite(v) for v in values)
-
-
-@dataclass
-class Diag:
-    """One diagnostic status as heard: receipt (monotonic s), level, message, values, and its
-    array's stamp (ns, the publisher's clock: rig time; 0 for a bare status)."""
-
-    rx: float
-    name: str
-    level: int
-    message: str
-    values: dict[str, str]
-    stamp: int = 0
 
 
 @dataclass
@@ -124,86 +98,51 @@ class Relay:
     skewed: list[int] = field(default_factory=list)   # rig stamps relayed skewed (right)
 
 
-class Probe:
-    """The test's node: hears the rig, the loop and /diagnostics; services and parameters."""
+class Probe(GraphProbe):
+    """The test's node (the harness's probe): what it records of the rig and the loop, and
+    the relay of case 2."""
 
-    def __init__(self, ctx: Any, executor: Any) -> None:
-        self.node = rclpy.create_node('fault_probe', context=ctx)
-        executor.add_node(self.node)
-        self.nonfinite: list[str] = []
+    def __init__(self, ctx: Any, graph: Graph) -> None:
+        super().__init__(ctx, graph, 'fault_probe', param_nodes=('sim_rig',))
         # sim/truth rows: stamp, command (rad/s), motor speed (rad/s), roll (rad),
         # applied disturbance (N*m), true z left, true z right (m)
-        self.truth: list[tuple[int, float, float, float, float, float, float]] = []
-        self.cmds: list[tuple[int, float, float]] = []        # stamp, rad/s, rx
-        self.estimate: list[tuple[int, float, bool, float]] = []   # stamp, roll, valid, rx
-        self.measured: list[int] = []                          # roll/measured stamps
-        self.disp: dict[str, list[tuple[int, float]]] = {'left': [], 'right': []}
-        self.moment: list[tuple[int, float]] = []
-        self.diags: list[Diag] = []
-        self.progress: list[Diag] = []
         self._truth_index: list[int] | None = None
         self.truth_rx = 0.0
-        self.heard = 0                  # messages taken in (every callback counts one)
-        sub = self.node.create_subscription
-        sub(JointState, 'sim/truth', self._on_truth, DEEP)
-        sub(JointState, 'actuator/speed_cmd', self._on_cmd, DEEP)
-        sub(JointState, 'roll/estimate', self._on_estimate, DEEP)
-        sub(Vector3Stamped, 'roll/measured', self._on_measured, DEEP)
-        for side in ('left', 'right'):
-            sub(PointStamped, f'lvdt/{side}/displacement',
-                lambda m, side=side: self._on_disp(side, m), SENSOR_QOS)
-        sub(WrenchStamped, 'disturbance/roll_moment',
-            lambda m: self.moment.append((stamp_to_ns(m.header.stamp), m.wrench.torque.x)),
-            DEEP)
-        sub(DiagnosticArray, '/diagnostics', self._on_diag, DEEP)
-        sub(DiagnosticStatus, 'fvi/progress',
-            lambda s: self.progress.append(_diag(s)), DEEP)
-        self.drop = self.node.create_client(Trigger, 'sim_rig/drop_test')
-        self.reset = self.node.create_client(Trigger, 'sim_rig/reset')
-        self.rig_params = AsyncParameterClient(self.node, 'sim_rig')
+        self.truth: list[tuple[int, float, float, float, float, float, float]] = self.record(
+            JointState, 'sim/truth', self._truth_row, check_finite=False)
+        # stamp, rad/s, rx
+        self.cmds: list[tuple[int, float, float]] = self.record(
+            JointState, 'actuator/speed_cmd', lambda m: (
+                stamp_to_ns(m.header.stamp), joint_field(m, 'his_motor', 'velocity'),
+                time.monotonic()))
+        # stamp, roll, valid, rx
+        self.estimate: list[tuple[int, float, bool, float]] = self.record(
+            JointState, 'roll/estimate', lambda m: (
+                stamp_to_ns(m.header.stamp), m.position[0],
+                (joint_field(m, 'estimate_valid', 'position') or 0.0) > 0.5, time.monotonic()))
+        self.measured = self.record_stamps(Vector3Stamped, 'roll/measured')
+        self.disp: dict[str, list[tuple[int, float]]] = {
+            side: self.record(PointStamped, f'lvdt/{side}/displacement',
+                              lambda m: (stamp_to_ns(m.header.stamp), m.point.z), SENSOR_QOS)
+            for side in ('left', 'right')}
+        self.moment: list[tuple[int, float]] = self.record(
+            WrenchStamped, 'disturbance/roll_moment',
+            lambda m: (stamp_to_ns(m.header.stamp), m.wrench.torque.x), check_finite=False)
+        self.progress: list[Diag] = self.record(DiagnosticStatus, 'fvi/progress', diag_of)
         self.relay: Relay | None = None
         self._relay_io: list[Any] = []
 
-    # --- callbacks ------------------------------------------------------------------------
-    def _check(self, topic: str, msg: Any) -> None:
-        self.heard += 1
-        if not _finite(msg):
-            self.nonfinite.append(topic)
-
-    def _on_truth(self, msg: JointState) -> None:
+    def _truth_row(self, msg: JointState) -> tuple[int, float, float, float, float, float,
+                                                   float]:
         if self._truth_index is None:
             names = list(msg.name)
             self._truth_index = [names.index(n) for n in
                                  ('his_motor', 'roll', 'roll_actuator', 'lvdt_left',
                                   'lvdt_right')]
         m, r, d, zl, zr = self._truth_index
-        self.heard += 1
         self.truth_rx = time.monotonic()
-        self.truth.append((stamp_to_ns(msg.header.stamp), msg.effort[m], msg.velocity[m],
-                           msg.position[r], msg.effort[d], msg.position[zl], msg.position[zr]))
-
-    def _on_cmd(self, msg: JointState) -> None:
-        self._check('actuator/speed_cmd', msg)
-        self.cmds.append((stamp_to_ns(msg.header.stamp),
-                          msg.velocity[list(msg.name).index('his_motor')], time.monotonic()))
-
-    def _on_estimate(self, msg: JointState) -> None:
-        self._check('roll/estimate', msg)
-        valid = msg.position[list(msg.name).index('estimate_valid')] > 0.5
-        self.estimate.append((stamp_to_ns(msg.header.stamp), msg.position[0], valid,
-                              time.monotonic()))
-
-    def _on_measured(self, msg: Vector3Stamped) -> None:
-        self._check('roll/measured', msg)
-        self.measured.append(stamp_to_ns(msg.header.stamp))
-
-    def _on_disp(self, side: str, msg: PointStamped) -> None:
-        self._check(f'lvdt/{side}/displacement', msg)
-        self.disp[side].append((stamp_to_ns(msg.header.stamp), msg.point.z))
-
-    def _on_diag(self, msg: DiagnosticArray) -> None:
-        self.heard += 1
-        self.diags.extend(_diag(s, stamp_to_ns(msg.header.stamp)) for s in msg.status)
+        return (stamp_to_ns(msg.header.stamp), msg.effort[m], msg.velocity[m],
+                msg.position[r], msg.effort[d], msg.position[zl], msg.position[zr])
 
     # --- the relay (case 2) ---------------------------------------------------------------
     def start_relay(self) -> Relay:
@@ -254,18 +193,6 @@ class Probe:
         rows = self.truth[bisect.bisect_left(self.truth, (since_ns,)):]
         return np.array(rows, dtype=float).reshape(-1, 7)
 
-    def diags_of(self, name: str, since: float = 0.0) -> list[Diag]:
-        return [d for d in self.diags if d.name == name and d.rx >= since]
-
-    def latest(self, name: str) -> Diag | None:
-        found = self.diags_of(name)
-        return found[-1] if found else None
-
-
-def _diag(status: DiagnosticStatus, stamp: int = 0) -> Diag:
-    return Diag(time.monotonic(), status.name, int.from_bytes(status.level, 'little'),
-                status.message, {kv.key: kv.value for kv in status.values}, stamp)
-
 
 def zero_run_start(truth: np.ndarray, t_end_ns: int) -> int | None:
     """Stamp where the run of exactly-zero applied motor commands that lasts to ``t_end_ns``
@@ -291,102 +218,32 @@ def zero_from(truth: np.ndarray, since_ns: int, hold: int = HOLD) -> int | None:
     return None
 
 
-class Loop:
-    """The running graph, the probe and the helpers every test uses."""
+class Loop(RigClock):
+    """The running graph and the probe, waits in the rig's time (the newest sim/truth stamp
+    heard: the harness's :class:`RigClock`), and the helpers every test uses."""
 
-    def __init__(self, graph: Graph, executor: Any, probe: Probe) -> None:
+    probe: Probe
+
+    def __init__(self, graph: Graph, probe: Probe) -> None:
+        super().__init__(probe, lambda: probe.truth[-1][0] if probe.truth else 0, STALL_S)
         self.graph = graph
-        self.executor = executor
-        self.probe = probe
 
     def node(self, name: str) -> NodeProcess | None:
         return next((p for p in self.graph.nodes if p.name == name), None)
 
-    # --- time: the rig's ------------------------------------------------------------------
-    def now_ns(self) -> int:
-        """The rig's time as far as heard: the newest sim/truth stamp, after taking in what
-        the probe has queued (a lower bound of the rig's time now; 0 before any sample)."""
-        idle, deadline = 0, time.monotonic() + 2.0
-        while idle < 3 and time.monotonic() < deadline:
-            heard = self.probe.heard
-            self.executor.spin_once(timeout_sec=0.0)
-            idle = idle + 1 if self.probe.heard == heard else 0
-        return self.probe.truth[-1][0] if self.probe.truth else 0
-
-    def rig_time_after(self) -> int:
-        """An upper bound of the rig's time when this is called: the time sim_rig reports in
-        the second status it publishes after now (the first may have been on its way)."""
-        rx = time.monotonic()
-        self.until('two sim_rig statuses', lambda: len(self.probe.diags_of('sim_rig: rig', rx))
-                   >= 2, 10.0)
-        second = self.probe.diags_of('sim_rig: rig', rx)[1]
-        return (round(float(second.values['sim_time_s']) * 1000) + 1) * MS
-
-    def _spin_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Spin until ``predicate()`` (True), ``timeout_s`` of rig time passed or the rig's
-        time stood still for ``STALL_S`` of wall time (or ``timeout_s``, if longer): False."""
-        start = last = self.now_ns()
-        last_wall = time.monotonic()
-        while not predicate():
-            self.executor.spin_once(timeout_sec=0.01)
-            now = self.probe.truth[-1][0] if self.probe.truth else 0
-            if now != last:
-                last, last_wall = now, time.monotonic()
-                if start == 0:
-                    start = now             # the rig's first sample: its time begins
-            if start and now - start > timeout_s * NS or \
-                    time.monotonic() - last_wall > max(STALL_S, timeout_s):
-                return bool(predicate())
-        return True
-
-    def until(self, what: str, predicate: Callable[[], bool], timeout_s: float) -> None:
-        """Wait for ``predicate()``, at most ``timeout_s`` of rig time."""
-        self.graph.check_alive()
-        assert self._spin_until(predicate, timeout_s), \
-            f'timed out waiting for {what} ({timeout_s} s of rig time)'
-        self.graph.check_alive()
-
-    def said(self, name: str, since: float, level: int, start: str | tuple[str, ...],
-             timeout_s: float = 5.0, accept: tuple[str, ...] = ()) -> Diag:
-        """Wait for a status of ``name`` heard after ``since`` with ``level`` and a message
-        starting ``start`` (or one of ``accept``); it, or a failure listing what was said."""
-        def found() -> Diag | None:
-            return next((d for d in self.probe.diags_of(name, since)
-                         if d.level == level and (d.message in accept if accept
-                                                  else d.message.startswith(start))), None)
-        self._spin_until(lambda: found() is not None, timeout_s)
-        self.graph.check_alive()
-        d = found()
-        heard = [(x.level, x.message) for x in self.probe.diags_of(name, since)]
-        assert d is not None, f'{name} did not say {accept or start!r} (level {level}) in ' \
-            f'{timeout_s} s of rig time: {heard}'
-        return d
-
-    def spin(self, seconds: float) -> None:
-        """Let ``seconds`` of rig time pass."""
-        self.spin_to(self.now_ns() + int(seconds * NS))
-
-    def spin_to(self, t_ns: int) -> None:
-        """Spin until the rig's time passes ``t_ns``."""
-        heard = lambda: bool(self.probe.truth) and self.probe.truth[-1][0] >= t_ns  # noqa: E731
-        self.until(f'rig time {t_ns / NS:.3f} s', heard, max(0.0, (t_ns - self.now_ns()) / NS)
-                   + 10.0)
-
     def call(self, client: Any, what: str) -> str:
         self.until(f'the {what} service', client.service_is_ready, 20.0)
-        future = client.call_async(Trigger.Request())
-        self.until(f'the {what} reply', future.done, 10.0)
-        assert future.result().success, future.result().message
-        return str(future.result().message)
+        return self.probe.trigger(client)
 
     def set_rig(self, **params: str) -> None:
-        client = self.probe.rig_params
-        self.until('the sim_rig parameter services', client.services_are_ready, 20.0)
-        future = client.set_parameters([Parameter(k.replace('__', '.'), value=v)
-                                        for k, v in params.items()])
-        self.until('the sim_rig parameter change', future.done, 10.0)
-        for result in future.result().results:
-            assert result.successful, result.reason
+        """Set sim_rig's parameters (``fault_left__mode``: ``fault_left.mode``)."""
+        self.until('the sim_rig parameter services',
+                   self.probe.params['sim_rig'].services_are_ready, 20.0)
+        self.probe.set_params('sim_rig', {k.replace('__', '.'): v for k, v in params.items()})
+
+    def fresh_status(self, name: str, timeout_s: float = 5.0) -> Diag:
+        """The first status of ``name`` heard after now (its counts are current)."""
+        return self.status_after(name, timeout_s)
 
     # --- nodes ----------------------------------------------------------------------------
     def start_drivers(self, inject: bool = False) -> None:
@@ -420,12 +277,8 @@ class Loop:
             **SIM, 'topics': ','.join(topics), 'output': str(folder), 'discovery_period_s': 0.25,
             'record_node_parameters': False, **params})
         since = time.monotonic()
-
-        def recording() -> bool:
-            d = [x for x in self.probe.diags_of('mcap_recorder: bag', since)
-                 if x.values.get('topics') == str(present or len(topics))]
-            return bool(d) and int(d[-1].values['messages_written']) > 0
-        self.until('the recorder to record every topic', recording, 40.0)
+        self.until('the recorder to record every topic',
+                   lambda: self.probe.recording(present or len(topics), since), 40.0)
         return proc
 
     def stop_recorder(self, proc: NodeProcess, folder: Path) -> Bag:
@@ -457,17 +310,10 @@ class Loop:
         print(f'{who} restarted: the loop drives the motor again after '
               f'{time.monotonic() - t0:.1f} s (wall)')
 
-    def fresh_status(self, name: str, timeout_s: float = 5.0) -> Diag:
-        """The first status of ``name`` heard after now (its counts are current)."""
-        rx = time.monotonic()
-        self.until(f'a status of {name}', lambda: bool(self.probe.diags_of(name, rx)),
-                   timeout_s)
-        return self.probe.diags_of(name, rx)[0]
-
     def wait_running(self, what: str = 'the loop to drive the motor',
                      timeout_s: float = 30.0) -> None:
         self.graph.check_alive()
-        if not self._spin_until(self.running, timeout_s):
+        if not self.wait(self.running, timeout_s):
             p, now = self.probe, time.monotonic()
             names = ('sim_rig: rig', 'lvdt_driver: left', 'lvdt_driver: right',
                      'roll_estimator', 'lqr_controller')
@@ -486,7 +332,7 @@ def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
     with claim_domain() as claim:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=claim.domain_id)
-        executor = SingleThreadedExecutor(context=ctx)
+        probe: Probe | None = None
         try:
             # Nodes here are SIGKILLed and restarted: Fast DDS 2.14's shared-memory transport
             # may then never deliver to the restarted process (eProsima/Fast-DDS#5053), so
@@ -496,8 +342,8 @@ def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
                        env=env) as graph:
                 t0 = time.monotonic()
                 start_node(graph, 'sim_rig', params=lockstep_rig(LOCKSTEP_TIMEOUT_S, RTF))
-                probe = Probe(ctx, executor)
-                lp = Loop(graph, executor, probe)
+                probe = Probe(ctx, graph)
+                lp = Loop(graph, probe)
                 lp.start_drivers()
                 lp.start_estimator()
                 lp.start_controller()
@@ -505,10 +351,8 @@ def loop(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Loop]:
                 print(f'\ngraph up and the loop running after {time.monotonic() - t0:.1f} s')
                 yield lp
         finally:
-            for node in list(executor.get_nodes()):
-                executor.remove_node(node)
-                node.destroy_node()
-            executor.shutdown()
+            if probe is not None:
+                probe.close()
             rclpy.try_shutdown(context=ctx)
 
 

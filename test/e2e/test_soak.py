@@ -204,7 +204,8 @@ def test_sim_time_run_clock_fails_only_when_rig_time_stands_still(
     """--sim-time waits on rig time: a slow rig is no FAIL, a rig that (nearly) stops is."""
     wall = [1000.0]
     monkeypatch.setattr(soak.time, 'monotonic', lambda: wall[0])
-    probe = SimpleNamespace(rig_ns=5 * 10 ** 9, value=lambda node, key: '3')
+    probe = SimpleNamespace(rig_ns=5 * 10 ** 9, value=lambda name, key: '3',
+                            drain=lambda: None)
     clock = soak.RunClock(probe, True, stall_s=60.0)
     clock.start()
     for _ in range(600):                  # ten minutes at a tenth of real time: no FAIL
