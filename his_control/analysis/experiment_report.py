@@ -299,9 +299,12 @@ def write_report(out: Path, runs: list[DropRun],
         lines += [f'![drop test, {mode}]({png.name})', '']
         for run in group:
             write_traces(out, run)
+    peaks = ' / '.join(str(paper.DROP_PEAK_DEG[m])
+                       for m in ('passive', 'moderate', 'aggressive'))
     lines += [
-        'Paper: drop-test peaks 4.56 / 3.0 / 2.05 deg (section 5.2), settling 5 s passive, '
-        '4 s active, maximum pressure +42.9 % active vs passive.',
+        f'Paper: drop-test peaks {peaks} deg (section 5.2), settling '
+        f'{paper.SETTLING_S["passive"]:g} s passive, {paper.SETTLING_S["active"]:g} s active, '
+        f'maximum pressure +{paper.PRESSURE_INCREASE_PERCENT:g} % active vs passive.',
         'Settling: the time after which the roll stays within the passive run\'s 2 % band '
         '(2 % of its event size) around the final value.', '']
     path = out / 'README.md'

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from his_control.core import paper
 from his_control.core.actuator import ActuatorParams, CircuitParams, augment_plant
 from his_control.core.command_gate import CommandGate
 from his_control.core.errors import ConfigError
@@ -49,11 +50,13 @@ class DropParams(Params):
 
     mode: str = param('step', 'step: sudden roll moment; release: let go from an angle',
                       choices=DROP_MODES)
-    target_peak_deg: float = param(4.56, 'step mode: size the moment so the passive rig '
-                                   'peaks at this roll angle', lo=0.0, lo_open=True, hi=45.0)
+    target_peak_deg: float = param(paper.DROP_PEAK_DEG['passive'], 'step mode: size the '
+                                   'moment so the passive rig peaks at this roll angle',
+                                   lo=0.0, lo_open=True, hi=45.0)
     moment_nm: float = param(0.0, 'step mode: moment to apply; 0 sizes it from '
                              'target_peak_deg', lo=-1e6, hi=1e6)
-    release_angle_deg: float = param(4.56, 'release mode: roll angle held before release',
+    release_angle_deg: float = param(paper.DROP_PEAK_DEG['passive'],
+                                     'release mode: roll angle held before release',
                                      lo=-45.0, hi=45.0)
     hold_s: float = param(1.0, 'release mode: the frame is held at the angle (the crane) '
                           'this long before it is let go', lo=0.0, hi=60.0)
