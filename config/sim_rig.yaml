@@ -41,6 +41,19 @@ sim_rig:
       moment_nm: 0.0                   # 0: sized from target_peak_deg
       release_angle_deg: 4.56
       hold_s: 1.0                      # release: held at the angle this long, then let go
+    devices:                           # the devices beneath the hardware drivers (off: topics)
+      enabled: false                   # true: CAN drive + IIO folder, no sensor/actuator topics
+      iio_dir: ''                      # e.g. /tmp/his_rig: drivers read <iio_dir>/iio:device0
+      can_host: 127.0.0.1              # CAN hub (socketcand protocol), loopback only
+      can_port: 0                      # 0: a free port (on /diagnostics as can_port)
+      can_channel: can0
+      start_hub: true                  # false: join a hub that is already running
+      node_id: 1                       # the simulated CiA 402 drive (motor_drive.yaml canopen)
+      counts_per_rev: 4096.0           # encoder counts per motor revolution (motor_drive.yaml)
+      velocity_units_per_rad_s: 0.0    # 0: counts/s (motor_drive.yaml)
+      pressure_pa_per_v: 100000.0      # 0-10 V for 0-1 MPa
+      load_cell_nm_per_v: 100.0
+      roll_actuator_nm_per_v: 100.0
     half_car:                          # (interp.) plant: half_car; roll mode 2.115 Hz, 952 N*m/rad
       half_track_m: 0.5
       sprung_mass_kg: 40.0

@@ -5,6 +5,12 @@ Subscribes ``actuator/speed_cmd`` (JointState, his_motor velocity, rad/s) and
 the actuator state, circuit pressures, ground truth under ``sim/``, ``/diagnostics`` and, when
 ``publish_clock`` is set, ``/clock`` from its own sim time. Services ``~/drop_test`` and
 ``~/reset`` (std_srvs/Trigger). The physics is :class:`his_control.sim.rig.RigSimulator`.
+
+With ``devices.enabled`` the rig simulates its devices instead of those topics
+(:mod:`his_control.sim.rig_devices`): a CiA 402 drive on a CAN bus on 127.0.0.1 for
+``motor_drive``, an IIO folder for the LVDT drivers (iio backend), the pressures, the load cell
+and the roll actuator's DAC. It then publishes only ``sim/truth``, ``/clock`` and
+``/diagnostics``; in lock step it waits for the drive's next command frame.
 """
 from __future__ import annotations
 
@@ -34,6 +40,7 @@ from his_control.ros.msgs import (CLOCK_QOS, SENSOR_QOS, STATE_QOS, STREAM_QOS, 
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 from his_control.sim.rig import RigOutputs, RigSimulator, SimRigParams
+from his_control.sim.rig_devices import RigDevices
 
 #: Parameters that may change while running; the rest need a restart.
 _LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')
@@ -67,11 +74,24 @@ class SimRigNode(Node):
             f'drop moment {self.rig.drop_moment_nm:.2f} N*m; '
             f'{"sim time x" + str(p.real_time_factor) if p.publish_clock else "real time"}')
 
-        self.pub_left = self.create_publisher(Vector3Stamped, 'lvdt/left/raw', SENSOR_QOS)
-        self.pub_right = self.create_publisher(Vector3Stamped, 'lvdt/right/raw', SENSOR_QOS)
-        self.pub_actuator = self.create_publisher(JointState, 'actuator/state', STREAM_QOS)
-        self.pub_p1 = self.create_publisher(FluidPressure, 'his/pressure/p1', STREAM_QOS)
-        self.pub_p2 = self.create_publisher(FluidPressure, 'his/pressure/p2', STREAM_QOS)
+        # Devices: the simulated drive on CAN and the IIO folder stand beneath the hardware
+        # drivers, which publish the sensor and actuator topics; the rig takes no command
+        # topic. Otherwise the rig is those topics.
+        self.devices = RigDevices(p.devices) if p.devices.enabled else None
+        self._rpdos_at_step = 0
+        if self.devices is None:
+            self.pub_left = self.create_publisher(Vector3Stamped, 'lvdt/left/raw', SENSOR_QOS)
+            self.pub_right = self.create_publisher(Vector3Stamped, 'lvdt/right/raw',
+                                                   SENSOR_QOS)
+            self.pub_actuator = self.create_publisher(JointState, 'actuator/state',
+                                                      STREAM_QOS)
+            self.pub_p1 = self.create_publisher(FluidPressure, 'his/pressure/p1', STREAM_QOS)
+            self.pub_p2 = self.create_publisher(FluidPressure, 'his/pressure/p2', STREAM_QOS)
+        else:
+            self.get_logger().info(
+                f'devices: CiA 402 drive node {p.devices.node_id} on CAN hub '
+                f'{p.devices.can_host}:{self.devices.port}, IIO folder '
+                f'{p.devices.device_dir}')
         self.pub_truth = self.create_publisher(JointState, 'sim/truth', STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.pub_clock = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
@@ -79,9 +99,10 @@ class SimRigNode(Node):
         # Taken by the physics thread before each step, at most a queue's depth each: only the
         # newest command is in force, and a flood on either topic costs a bounded intake.
         self._inputs = PolledInputs(self)
-        self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_command)
-        self._inputs.add(WrenchStamped, 'disturbance/roll_moment', STATE_QOS,
-                         self._on_disturbance)
+        if self.devices is None:
+            self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_command)
+            self._inputs.add(WrenchStamped, 'disturbance/roll_moment', STATE_QOS,
+                             self._on_disturbance)
         self.create_service(Trigger, '~/drop_test', self._on_drop_test)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
@@ -172,6 +193,8 @@ class SimRigNode(Node):
         """Stop the physics thread, then the node."""
         self.stop()
         self._inputs.destroy()
+        if self.devices is not None:
+            self.devices.close()
         super().destroy_node()
 
     # --- parameters -----------------------------------------------------------------------
@@ -239,6 +262,7 @@ class SimRigNode(Node):
                 self._inputs.drain()      # what came in since the last step (locked)
                 if p.lockstep and not self._lockstep_ready(p):
                     return True
+                self._from_devices()
                 self.rig.step(steps)
                 self._publish(self.rig.outputs())
                 self._waiting_since = self._wall.now().nanoseconds
@@ -249,18 +273,42 @@ class SimRigNode(Node):
         due = int(behind // self._publish_ns)
         if due > _MAX_CATCH_UP:
             self._overruns += due - _MAX_CATCH_UP
+            self._from_devices()
             self.rig.step(steps * (due - _MAX_CATCH_UP))
             due = _MAX_CATCH_UP
         for _ in range(due):
+            self._from_devices()
             self.rig.step(steps)
             self._publish(self.rig.outputs())
         return False
 
+    def _from_devices(self) -> None:
+        """Devices: the drive's commanded speed and the roll actuator's moment, in force from
+        now (the drive holds its target; ``motor_drive`` times a silent controller out)."""
+        if self.devices is None:
+            return
+        t = self.rig.t_ns
+        self._rpdos_at_step = self.devices.commands_received()
+        try:
+            self.rig.offer_command(self.devices.command(), t)
+            self.rig.offer_disturbance(self.devices.roll_actuator_nm(), t)
+        except SampleError as exc:
+            self._refusals.note('device command', exc)
+
     def _lockstep_ready(self, p: SimRigParams) -> bool:
         """True when the command for the last sample is in (and, while a roll moment comes
-        every sample, its moment too), or the wait timed out."""
+        every sample, its moment too), or the wait timed out. Devices: a new RPDO at the
+        drive since the last step (``motor_drive`` sends one per command)."""
         if self._published == 0:
             return True
+        if self.devices is not None:
+            if self.devices.commands_received() > self._rpdos_at_step:
+                return True
+            if self._wall.now().nanoseconds - self._waiting_since > \
+                    p.lockstep_timeout_s * NS:
+                self._lockstep_misses += 1
+                return True
+            return False
         t = self.rig.t_ns
         stamp = self.rig.command_gate.stamp_ns
         moment = self.rig.disturbance_gate.stamp_ns
@@ -279,8 +327,20 @@ class SimRigNode(Node):
 
     def _publish(self, out: RigOutputs) -> None:
         stamp = ns_to_stamp(out.t_ns)
+        if self.devices is not None:
+            # The devices first, then the clock: a driver polling on sim time reads this
+            # sample's values once its clock says the sample's time.
+            self.devices.write(out.t_ns, out.motor_angle_rad, out.motor_speed_rad_s,
+                               out.lvdt_left_v, out.lvdt_right_v, out.p1_pa, out.p2_pa,
+                               out.disturbance_nm)
         if self.pub_clock is not None:
             self.pub_clock.publish(ClockMsg(clock=stamp))
+        if self.devices is None:
+            self._publish_topics(out, stamp)
+        self._publish_truth(out)
+
+    def _publish_topics(self, out: RigOutputs, stamp: Any) -> None:
+        """The sensor and actuator topics (no devices): what the drivers publish on a rig."""
         for pub, volts, frame in ((self.pub_left, out.lvdt_left_v, 'lvdt_left'),
                                   (self.pub_right, out.lvdt_right_v, 'lvdt_right')):
             if volts is None:
@@ -299,6 +359,8 @@ class SimRigNode(Node):
             msg.header.stamp = stamp
             msg.header.frame_id = frame
             pub.publish(msg)
+
+    def _publish_truth(self, out: RigOutputs) -> None:
         self.pub_truth.publish(joint_state(
             out.t_ns, ['roll', 'his_piston', 'his_motor', 'roll_actuator', 'lvdt_left',
                        'lvdt_right', 'drop'],
@@ -344,8 +406,19 @@ class SimRigNode(Node):
             'malformed_messages': self._refusals.malformed,
             'fault_left': p.fault_left.mode,
             'fault_right': p.fault_right.mode,
+            **self._device_values(),
         }))
         self.pub_diag.publish(arr)
+
+    def _device_values(self) -> dict[str, object]:
+        """The simulated devices' figures for /diagnostics (none without devices)."""
+        d = self.devices
+        if d is None:
+            return {}
+        return {'devices': 'can+iio', 'can_port': d.port, 'iio_device_dir':
+                str(d.params.device_dir), 'drive_state': d.drive.state,
+                'drive_rpdos': d.commands_received(), 'drive_tpdos': d.drive.tpdo_count,
+                'drive_commanded_rad_s': f'{d.command():.4f}'}
 
 
 def main(args: list[str] | None = None) -> None:
