@@ -180,13 +180,8 @@ class LqrController:
     def _limit(self, u: float) -> Command:
         p = self.params
         sat = min(max(u, -p.max_speed_rad_s), p.max_speed_rad_s)
-        x = float(self._piston_m or 0.0)
-        room = p.travel_limit_m - abs(x)       # distance left to the limit being approached
-        limited = sat
-        if sat * x > 0.0:                       # moving towards the nearer limit
-            allowed = p.max_speed_rad_s * max(room, 0.0) / p.brake_distance_m
-            if abs(sat) > allowed:
-                limited = math.copysign(allowed, sat)
+        limited = travel_limited(sat, float(self._piston_m or 0.0), p.travel_limit_m,
+                                 p.brake_distance_m, p.max_speed_rad_s)
         return Command(limited, 'active', saturated=sat != u, travel_limited=limited != sat,
                        unconstrained_rad_s=u)
 
@@ -195,6 +190,20 @@ class LqrController:
         self.count['saturated'] += cmd.saturated
         self.count['travel_limited'] += cmd.travel_limited
         return cmd
+
+
+def travel_limited(speed_rad_s: float, piston_m: float, travel_limit_m: float,
+                   brake_distance_m: float, max_speed_rad_s: float) -> float:
+    """``speed_rad_s`` limited by the travel: towards the nearer limit (the sign of the
+    piston position) at most ``max_speed_rad_s`` times the room left over
+    ``brake_distance_m``, so 0 at ``travel_limit_m`` and beyond; away from it unchanged.
+    The one travel rule of the controller and of the motor drive's guard."""
+    room = travel_limit_m - abs(piston_m)   # distance left to the limit being approached
+    if speed_rad_s * piston_m > 0.0:         # moving towards the nearer limit
+        allowed = max_speed_rad_s * max(room, 0.0) / brake_distance_m
+        if abs(speed_rad_s) > allowed:
+            return math.copysign(allowed, speed_rad_s)
+    return speed_rad_s
 
 
 def make_controller(params: LqrControllerParams, plant_si: TransferFunction) -> LqrController:

@@ -2,7 +2,7 @@
 
 The lever arm of the LVDTs, the ball-screw lead, the actuator's moment gain, the end stops and
 the motor's speed limit are properties of the rig, not of a node: the rig simulator applies
-them, the estimator and the controller's design model them, a motor drive will enforce them.
+them, the estimator and the controller's design model them, the motor drive enforces them.
 ``config/rig.yaml`` states each once::
 
     rig:
@@ -61,6 +61,10 @@ RIG_PARAMETERS: dict[str, dict[str, str]] = {
     'lqr_controller': {'design.lead_m_per_rev': 'lead_m_per_rev',
                        'design.moment_gain_nm_per_m': 'moment_gain_nm_per_m',
                        'max_speed_rad_s': 'max_speed_rad_s'},
+    # the drive's own guard: the end stops themselves, the motor limit, the lead
+    'motor_drive': {'lead_m_per_rev': 'lead_m_per_rev',
+                    'travel_limit_m': 'travel_limit_m',
+                    'max_speed_rad_s': 'max_speed_rad_s'},
 }
 
 
