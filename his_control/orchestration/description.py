@@ -43,6 +43,7 @@ NODES: dict[str, NodeSpec] = {spec.name: spec for spec in (
     NodeSpec('roll_estimator', 'roll_estimator', 'roll_estimator.yaml'),
     NodeSpec('lqr_controller', 'lqr_controller', 'lqr_controller.yaml'),
     NodeSpec('fvi_sweep', 'fvi_sweep', 'fvi_sweep.yaml'),
+    NodeSpec('motor_drive', 'motor_drive', 'motor_drive.yaml'),   # the real rig only
     NodeSpec('mcap_recorder', 'mcap_recorder', None),
     NodeSpec('bag_player', 'bag_player', None),
 )}
