@@ -53,6 +53,12 @@ NODES: dict[str, NodeSpec] = {spec.name: spec for spec in (
 LOOP: tuple[str, ...] = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
                          'lqr_controller')
 
+#: The closed loop through the hardware drivers: the LVDT drivers read an IIO ADC and
+#: ``motor_drive`` drives the motor over CAN; with ``sim_rig`` in devices mode
+#: (:func:`rig_devices`) the devices are simulated beneath them.
+HARDWARE_LOOP: tuple[str, ...] = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
+                                  'lqr_controller', 'motor_drive')
+
 #: Every node but the rig on the rig's clock (``/clock``).
 SIM_TIME: Mapping[str, object] = {'use_sim_time': True}
 
@@ -62,6 +68,38 @@ def lockstep_rig(timeout_s: float, real_time_factor: float = 1.0) -> dict[str, o
     ``timeout_s`` of real time), at most ``real_time_factor`` times real time."""
     return {'publish_clock': True, 'lockstep': True, 'real_time_factor': real_time_factor,
             'lockstep_timeout_s': timeout_s}
+
+
+def rig_devices(iio_dir: str | Path, can_port: int) -> dict[str, object]:
+    """``sim_rig`` simulating its devices: the IIO folder ``iio_dir`` and the CAN hub it
+    starts on 127.0.0.1:``can_port``."""
+    return {'devices.enabled': True, 'devices.iio_dir': str(iio_dir),
+            'devices.can_port': int(can_port), 'devices.start_hub': True}
+
+
+def driver_params(iio_device_dir: str | Path, can_port: int, can_host: str = '127.0.0.1',
+                  lockstep: bool = False) -> dict[str, dict[str, object]]:
+    """The hardware drivers on the (simulated) devices: each LVDT driver on its IIO ADC
+    channel of ``iio_device_dir``, ``motor_drive`` on the socketcand CAN bus at
+    ``can_host:can_port`` and enabled at start. ``lockstep``: the drive is sent a command
+    only when one comes (no keep-alive), so a lock-stepped rig steps once per command."""
+    device = str(iio_device_dir)
+    return {
+        'lvdt_left': {'backend': 'iio', 'iio.device_dir': device, 'iio.channel': 0},
+        'lvdt_right': {'backend': 'iio', 'iio.device_dir': device, 'iio.channel': 1},
+        'motor_drive': {'backend': 'canopen', 'autostart': True,
+                        'canopen.interface': 'socketcand', 'canopen.host': can_host,
+                        'canopen.port': int(can_port), 'canopen.channel': 'can0',
+                        **({'resend_period_s': 0.0} if lockstep else {})},
+    }
+
+
+def free_tcp_port(host: str = '127.0.0.1') -> int:
+    """A TCP port free on ``host`` now (bound and released: for a hub started next)."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
 
 
 def param_text(value: object) -> str:

@@ -40,7 +40,8 @@ from his_control.core.closed_loop import DropTrace
 from his_control.domains import claim_domain
 from his_control.orchestration.description import lockstep_rig, start_loop, start_node
 from his_control.orchestration.graph import Graph
-from his_control.orchestration.operator import GraphOperator, StageError
+from his_control.orchestration.harness import GraphProbe
+from his_control.orchestration.operator import StageError
 from his_control.core.errors import MessageError
 from his_control.ros.msgs import RefusalLog, joint_value, joint_values, stamp_to_ns
 from his_control.core.units import NS
@@ -70,8 +71,9 @@ class Recording:
             v.clear()
 
 
-class Operator(GraphOperator):
-    """The job's node: drives the graph (GraphOperator) and records its topics."""
+class Operator(GraphProbe):
+    """The job's node: drives the graph (the harness's GraphProbe: services, parameters,
+    the /diagnostics table) and records its topics."""
 
     def __init__(self, ctx: Context, graph: Graph) -> None:
         super().__init__(ctx, graph, 'his_experiment')

@@ -129,6 +129,11 @@ class MotorDriveParams(DriveGuardParams):
                             'it moves on the first command)', read_only=True)
     control_rate_hz: float = param(200.0, 'the drive is polled and commanded at this rate',
                                    lo=1.0, hi=2000.0, read_only=True)
+    resend_period_s: float = param(0.05, 'the speed in force is sent again at least this '
+                                   'often (a keep-alive for a lost frame); a new command or a '
+                                   'change is sent at once. 0: only those (a lock-stepped '
+                                   'simulated rig steps once per command)', lo=0.0, hi=10.0,
+                                   read_only=True)
     enable_timeout_s: float = param(1.0, 'activate fails when the drive is not enabled '
                                     'within this', lo=0.0, lo_open=True, hi=30.0)
     fault_reset_timeout_s: float = param(1.0, '~/fault_reset fails when the drive is still in '
@@ -177,6 +182,7 @@ class MotorDriveNode(ManagedNode):
         self.problem = ''            # the last configure / activate / backend refusal
         self.last = Decision(0.0, 'not_enabled', 0.0)
         self.sent_rad_s = 0.0
+        self._sent_ns = 0
         self._published_ns: int | None = None
         self._stopped_for_good = False
         self._refusals = RefusalLog(self.get_logger())
@@ -422,10 +428,12 @@ class MotorDriveNode(ManagedNode):
                 self._stop_for_fault('; '.join(fb.problems))
             elif fb.state not in ENABLED_STATES and not self.guard.estop_latched:
                 self._stop_for_fault(f'the drive left operation enabled: {fb.state}')
-        self._command()
+        self._command(tick=True)
 
-    def _command(self) -> None:
-        """Decide and, with the drive enabled and healthy, send the speed."""
+    def _command(self, tick: bool = False) -> None:
+        """Decide and, with the drive enabled and healthy, send the speed: on a command at
+        once; on a tick only when the speed changed (a timeout, the braking zone) or the last
+        frame is older than ``resend_period_s`` (0: never on a tick)."""
         fb = self.feedback
         steady = time.monotonic_ns()
         decision = self.guard.decide(
@@ -436,9 +444,14 @@ class MotorDriveNode(ManagedNode):
         drive = self.drive
         if drive is None or not self.drive_enabled or self.fault or self.guard.estop_latched:
             return
+        if tick and decision.speed_rad_s == self.sent_rad_s and self._sent_ns:
+            resend = self.binding.value.resend_period_s
+            if resend == 0.0 or steady - self._sent_ns < resend * 1e9:
+                return
         try:
             drive.set_velocity(decision.speed_rad_s, steady)
             self.sent_rad_s = decision.speed_rad_s
+            self._sent_ns = steady
         except HisControlError as exc:
             self._stop_for_fault(f'set_velocity failed: {exc}')
 
