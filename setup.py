@@ -22,6 +22,7 @@ TOOLS = {
     'his_lqr_design': 'his_control.analysis.lqr_design:main',
     'his_fvi_analyze': 'his_control.analysis.fvi_report:main',
     'his_drop_report': 'his_control.analysis.drop_report:main',
+    'his_lvdt_calibrate': 'his_control.analysis.lvdt_calibrate:main',
 }
 
 setup(
