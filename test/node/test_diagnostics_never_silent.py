@@ -19,6 +19,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
 from his_control.ros.lqr_controller import LqrControllerNode  # noqa: E402
+from his_control.ros.motor_drive import MotorDriveNode  # noqa: E402
 from his_control.ros.lvdt_driver import LvdtDriverNode  # noqa: E402
 from his_control.ros.mcap_recorder import McapRecorderNode  # noqa: E402
 from his_control.ros.msgs import STATE_QOS  # noqa: E402
@@ -33,6 +34,7 @@ def test_every_node_reports_in_sim_time_without_a_clock(ros_context: Any, execut
             sim, Parameter('side', value='left')]),
         'roll_estimator': RollEstimatorNode(context=ros_context, parameter_overrides=[sim]),
         'lqr_controller': LqrControllerNode(context=ros_context, parameter_overrides=[sim]),
+        'motor_drive: drive': MotorDriveNode(context=ros_context, parameter_overrides=[sim]),
         'fvi_sweep': FviSweepNode(context=ros_context, parameter_overrides=[
             sim, Parameter('output_dir', value=str(tmp_path / 'fvi'))]),
         'mcap_recorder: bag': McapRecorderNode(context=ros_context, parameter_overrides=[

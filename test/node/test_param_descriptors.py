@@ -37,6 +37,7 @@ from his_control.ros.fvi_sweep import FviSweepNode, FviSweepParams  # noqa: E402
 from his_control.ros.lqr_controller import LqrControllerNode  # noqa: E402
 from his_control.ros.lvdt_driver import LvdtDriverNode  # noqa: E402
 from his_control.ros.mcap_recorder import McapRecorderNode  # noqa: E402
+from his_control.ros.motor_drive import MotorDriveNode, MotorDriveParams  # noqa: E402
 from his_control.ros.params import descriptors  # noqa: E402
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402
 from his_control.ros.runner import declare_executor  # noqa: E402
@@ -49,7 +50,8 @@ BAG = ROOT / 'bags' / 'reference' / 'passive_step'
 PARAMS: dict[str, type[Params]] = {
     'sim_rig': SimRigParams, 'lvdt_driver': LvdtDriverParams,
     'roll_estimator': RollEstimatorParams, 'lqr_controller': LqrControllerParams,
-    'fvi_sweep': FviSweepParams, 'mcap_recorder': RecorderParams, 'bag_player': PlayerParams}
+    'fvi_sweep': FviSweepParams, 'mcap_recorder': RecorderParams, 'bag_player': PlayerParams,
+    'motor_drive': MotorDriveParams}
 
 
 # --- the dataclasses ----------------------------------------------------------------------
@@ -138,6 +140,7 @@ def _nodes(tmp_path: Path) -> dict[str, Callable[[Any], Any]]:
             Parameter('side', value='left')]),
         'roll_estimator': lambda ctx: RollEstimatorNode(context=ctx),
         'lqr_controller': lambda ctx: LqrControllerNode(context=ctx),
+        'motor_drive': lambda ctx: MotorDriveNode(context=ctx),
         'fvi_sweep': lambda ctx: FviSweepNode(context=ctx, parameter_overrides=[
             Parameter('output_dir', value=str(tmp_path / 'fvi'))]),
         'mcap_recorder': lambda ctx: McapRecorderNode(context=ctx, parameter_overrides=[

@@ -51,6 +51,8 @@ EXECUTABLES: dict[str, tuple[list[str], str]] = {
     'roll_estimator': ([], 'roll_estimator'),
     'lqr_controller': (['-p', 'autostart:=true', '-p', 'mode:=active'], 'lqr_controller'),
     'fvi_sweep': (['-p', 'output_dir:={tmp}/fvi'], 'fvi_sweep'),
+    # Unconfigured (no drive on this machine): stop() has nothing open to stop.
+    'motor_drive': ([], 'motor_drive'),
     'mcap_recorder': (['-p', 'all_topics:=true', '-p', 'output:={tmp}/bag{i}'],
                       'mcap_recorder'),
     'bag_player': (['-p', f'bag:={BAG}', '-p', 'loop:=true', '-p', 'delay_s:=0.0'],
