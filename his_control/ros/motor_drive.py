@@ -12,7 +12,9 @@ Lifecycle:
 
 * configure: build the backend, open it and check the drive answers (a DriveError: FAILURE,
   the reason logged and on ``/diagnostics``; the node stays unconfigured and alive, configure
-  may be retried); then the drive is polled every tick and ``actuator/state`` published;
+  may be retried; with ``autostart`` a refused configuration, e.g. an unreadable EDS, exits
+  2 instead); then the drive is polled every tick and ``actuator/state`` published, inactive
+  too;
 * activate: refused while the e-stop is latched or the drive reports a problem; else enable
   (CiA 402 operation enabled, speed 0 first); only commands received from then on move it;
 * deactivate, shutdown, error, Ctrl-C/SIGTERM (:meth:`MotorDriveNode.stop`, which the runner
@@ -422,6 +424,8 @@ class MotorDriveNode(ManagedNode):
                 self._stop_for_fault(self.problem)
             return
         self.feedback = fb
+        if self.problem.startswith('poll failed'):
+            self.problem = ''         # the backend answers again
         self._publish_state(fb, now)
         if self.drive_enabled and not self.fault:
             if fb.problems:
