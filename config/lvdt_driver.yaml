@@ -17,6 +17,8 @@ lvdt_left:
     spike_threshold_m: 0.01            # > 0.5 m x 1 rad/s / 200 Hz + 6 sqrt(2) x 0.1 mm
     recovery_samples: 5                # sane readings withheld after a fault
     future_stamp_tolerance_s: 0.02     # raw samples stamped further ahead: refused
+    zero_samples: 100                  # ~/zero averages the last 100 sane readings (0.5 s)
+    zero_max_spread_m: 0.001           # ... and refuses if they spread more (not at rest)
     calibration:
       model: linear                    # linear or polynomial
       gain_m_per_v: 0.01               # 1 / (100 V/m)
@@ -42,6 +44,8 @@ lvdt_right:
     spike_threshold_m: 0.01
     recovery_samples: 5
     future_stamp_tolerance_s: 0.02
+    zero_samples: 100
+    zero_max_spread_m: 0.001
     calibration:
       model: linear
       gain_m_per_v: 0.01

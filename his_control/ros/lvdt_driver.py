@@ -12,6 +12,18 @@ Publishes ``lvdt/<side>/displacement`` (geometry_msgs/PointStamped, ``point.z`` 
 ``lvdt_<side>``, stamped with the sample time; never a NaN or faulted value) and
 ``/diagnostics`` at 1 Hz and at once when the fault state changes. The checks are
 :class:`his_control.core.lvdt.checks.LvdtChecker`; the readers are in :mod:`his_control.io`.
+
+Service ``~/zero`` (std_srvs/Trigger): makes the current position read 0 by changing the
+calibration parameter (``calibration.offset_v``, or the constant term of
+``calibration.polynomial_v_to_m``) through the node's own parameters, so ``ros2 param get``
+shows it and the change is validated like any other. It uses the last ``zero_samples``
+published readings, all since the last fault or parameter change, and answers at once:
+refused with the reason while in a fault or starting, when fewer have come (with how long
+to wait), when they spread more than ``zero_max_spread_m``, or when the new calibration is
+refused. Why the last readings and not the next: an rclpy service answers from its callback,
+so waiting for readings to come would block the single-threaded and the events executor
+(the driver's default, which cannot run coroutine service callbacks) and deadlock the topic
+backend; the readings are already there, and the spread check says they were taken at rest.
 """
 from __future__ import annotations
 
@@ -22,12 +34,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
 
 from his_control.core.units import NS
 from his_control.core.errors import ConfigError, MessageError, SampleError
 from his_control.core.lvdt.checks import LvdtChecker
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
 from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
+from his_control.core.lvdt.zeroing import ZeroWindow, zero_changes
 from his_control.core.params import to_flat
 from his_control.core.stamp_gate import StampGate
 from his_control.io.iio import IioReader
@@ -62,6 +77,7 @@ class LvdtDriverNode(Node):
         # it would be published and make every real sample after it go 'backwards'.
         self._gate = StampGate(p.future_stamp_tolerance_s)
         self._refusals = RefusalLog(self.get_logger())
+        self._zero = ZeroWindow(p.zero_samples)
 
         self.pub = self.create_publisher(PointStamped, f'lvdt/{self.side}/displacement',
                                          SENSOR_QOS)
@@ -80,6 +96,7 @@ class LvdtDriverNode(Node):
                                            int(NS / p.sample_rate_hz))
             self.source = f'serial {p.serial.port} ({p.serial.line_format})'
             self.create_timer(0.5 / p.sample_rate_hz, partial(self._on_serial, self.serial))
+        self.create_service(Trigger, '~/zero', self._on_zero)
         # A few polls per timeout: a dropout is seen at most a quarter timeout late.
         self.create_timer(min(0.05, max(0.005, p.dropout_timeout_s / 4.0)), self._on_poll)
         # On the steady clock: /diagnostics never goes silent, in sim time before any /clock.
@@ -99,6 +116,7 @@ class LvdtDriverNode(Node):
             raise ConfigError(f'{", ".join(frozen)} take effect only at start: restart '
                               f'{self.get_name()}')
         self.checker.reconfigure(new)
+        self._zero.clear(new.zero_samples)
         self._after_reading()
 
     # --- backends -------------------------------------------------------------------------
@@ -142,7 +160,10 @@ class LvdtDriverNode(Node):
     def _take(self, volts: float, stamp_ns: int, rx_ns: int) -> None:
         self.rate.add(rx_ns)
         verdict = self.checker.update(volts, stamp_ns, rx_ns)
-        if verdict.z_m is not None:
+        if verdict.z_m is None:
+            self._zero.clear()
+        else:
+            self._zero.add(verdict.z_m)
             msg = PointStamped()
             msg.header.stamp = ns_to_stamp(stamp_ns)
             msg.header.frame_id = self.frame_id
@@ -152,7 +173,41 @@ class LvdtDriverNode(Node):
 
     def _on_poll(self) -> None:
         self.checker.poll(self._now_ns())
+        if self.checker.fault is not None:
+            self._zero.clear()
         self._after_reading()
+
+    # --- zero -----------------------------------------------------------------------------
+    def _on_zero(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Make the current position read 0, or refuse with the reason (module doc)."""
+        response.success, response.message = self._zero_now()
+        # rclpy refuses one call site logging at two severities: two calls.
+        if response.success:
+            self.get_logger().info(f'zero: {response.message}')
+        else:
+            self.get_logger().warning(f'zero: {response.message}')
+        return response
+
+    def _zero_now(self) -> tuple[bool, str]:
+        p = self.binding.value
+        state = self.checker.state
+        if self.checker.fault is not None:
+            return False, f'refused: the {self.side} LVDT is in fault ({state})'
+        if state != 'ok':
+            return False, f'refused: the {self.side} LVDT is not publishing yet ({state})'
+        try:
+            mean, spread = self._zero.steady_mean(p.zero_max_spread_m, p.sample_rate_hz)
+        except SampleError as exc:
+            return False, f'refused: {exc}'
+        n = len(self._zero)
+        changes = zero_changes(p.calibration, mean)
+        result = self.set_parameters([Parameter(k, value=v) for k, v in changes.items()])[0]
+        if not result.successful:
+            return False, f'refused: the zeroed calibration is not accepted: {result.reason}'
+        shown = ', '.join(f'{k} {to_flat(p)[k]!r} -> {v!r}' for k, v in changes.items())
+        return True, (f'zeroed: {shown} (the mean of the last {n} readings'
+                      f', {mean * 1e3:.4f} mm, spread {spread * 1e3:.3g} mm, now '
+                      'reads 0)')
 
     def _after_reading(self) -> None:
         """Report a change of fault state at once, not only at the next 1 Hz tick."""

@@ -368,3 +368,111 @@ def test_with_the_simulated_rig(ros_context: Any, executor: Any) -> None:
         assert 0.5e-4 < rms < 2e-4          # the sim's 0.1 mm noise, nothing more
     for node in (left, right):
         assert {f: n for f, n in node.checker.counts.items() if f != 'dropout' and n} == {}
+
+
+# --- the zero service ----------------------------------------------------------------------
+def _call(executor: Any, client: Any, request: Any) -> Any:
+    assert spin_until(executor, client.service_is_ready, 5.0), client.srv_name
+    future = client.call_async(request)
+    assert spin_until(executor, future.done, 5.0), client.srv_name
+    return future.result()
+
+
+def _param_over_ros(executor: Any, probe: Probe, name: str) -> float:
+    """What ``ros2 param get /lvdt_left NAME`` shows (the node's get_parameters service)."""
+    from rcl_interfaces.srv import GetParameters
+    client = probe.node.create_client(GetParameters, '/lvdt_left/get_parameters')
+    reply = _call(executor, client, GetParameters.Request(names=[name]))
+    return float(reply.values[0].double_value)
+
+
+def test_zero_service_makes_the_current_position_read_zero(ros_context: Any,
+                                                           executor: Any) -> None:
+    from std_srvs.srv import Trigger
+    n = 20
+    driver = start_driver(ros_context, executor, {
+        'recovery_samples': 2, 'dropout_timeout_s': 5.0, 'zero_samples': n, 'stroke_m': 0.05,
+        'zero_max_spread_m': 1e-3, 'calibration.offset_v': 0.1}, name='lvdt_left')
+    probe = Probe(ros_context, executor, 'left')
+    zero = probe.node.create_client(Trigger, '/lvdt_left/zero')
+    assert spin_until(executor, lambda: probe.connected(driver) and
+                      probe.raw.get_subscription_count() > 0, 5.0)
+    k = 0
+
+    def feed(count: int, volts: Callable[[int], float]) -> None:
+        nonlocal k
+        for _ in range(count):
+            send(executor, probe, driver, volts(k), T0_NS + k * PERIOD_NS)
+            k += 1
+
+    def at_rest(i: int) -> float:
+        return 2.0 + 0.002 * (i % 3)     # 2.002 V mean-ish, 0.02 mm of noise
+
+    # Too few readings yet: refused, with how long to wait.
+    feed(10, at_rest)
+    reply = _call(executor, zero, Trigger.Request())
+    assert not reply.success and 'only 8 of 20 sane readings' in reply.message, reply.message
+    assert driver.binding.value.calibration.offset_v == 0.1
+
+    feed(n, at_rest)
+    expected = sum(at_rest(i) for i in range(k - n, k)) / n
+    reply = _call(executor, zero, Trigger.Request())
+    assert reply.success, reply.message
+    assert 'calibration.offset_v 0.1 ->' in reply.message
+    assert driver.binding.value.calibration.offset_v == pytest.approx(expected, abs=1e-12)
+    shown = driver.get_parameter('calibration.offset_v').value
+    assert shown == pytest.approx(expected, abs=1e-12)
+    assert _param_over_ros(executor, probe, 'calibration.offset_v') == \
+        pytest.approx(expected, abs=1e-12)
+    # The same position now reads ~0 (after the recovery a parameter change restarts).
+    before = len(probe.points)
+    feed(12, at_rest)
+    assert spin_until(executor, lambda: len(probe.points) >= before + 10, 3.0)
+    zs = [m.point.z for m in probe.points[before:]]
+    assert max(abs(z) for z in zs) < 3e-5           # the 0.02 mm pattern around 0
+    assert abs(sum(zs) / len(zs)) < 1e-5
+
+    # Moving: 0.3 mm a reading over 1.8 mm, no spike, but no zero either.
+    offset = driver.binding.value.calibration.offset_v
+    feed(n + 2, lambda i: 2.0 + 0.03 * (i % 7))
+    reply = _call(executor, zero, Trigger.Request())
+    assert not reply.success and 'not steady' in reply.message, reply.message
+    assert driver.binding.value.calibration.offset_v == offset
+
+    # In a fault: refused; after it the window fills again from scratch.
+    feed(1, lambda i: float('nan'))
+    reply = _call(executor, zero, Trigger.Request())
+    assert not reply.success and 'in fault (nan)' in reply.message, reply.message
+    feed(2 + 5, at_rest)
+    reply = _call(executor, zero, Trigger.Request())
+    assert not reply.success and 'only 5 of 20' in reply.message, reply.message
+    assert driver.binding.value.calibration.offset_v == offset
+
+
+def test_zero_with_a_polynomial_shifts_its_constant_term(ros_context: Any,
+                                                         executor: Any) -> None:
+    from std_srvs.srv import Trigger
+    driver = start_driver(ros_context, executor, {
+        'recovery_samples': 1, 'dropout_timeout_s': 5.0, 'zero_samples': 5,
+        'calibration.model': 'polynomial',
+        'calibration.polynomial_v_to_m': [1e-5, 0.01, 0.0]}, name='lvdt_left')
+    probe = Probe(ros_context, executor, 'left')
+    zero = probe.node.create_client(Trigger, '/lvdt_left/zero')
+    assert spin_until(executor, lambda: probe.raw.get_subscription_count() > 0, 5.0)
+    volts = [1.0 + 0.001 * (i % 2) for i in range(8)]
+    for i, v in enumerate(volts):
+        send(executor, probe, driver, v, T0_NS + i * PERIOD_NS)
+    # Shifted by -10 mm, +0.1 m of stroke would need more than the ADC's 10.5 V: refused
+    # through the parameter's own validation, nothing changed.
+    reply = _call(executor, zero, Trigger.Request())
+    assert not reply.success and 'not accepted: stroke_m=0.1' in reply.message, reply.message
+    assert driver.binding.value.calibration.polynomial_v_to_m == [1e-5, 0.01, 0.0]
+    assert driver.set_parameters([Parameter('stroke_m', value=0.05)])[0].successful
+    for i, v in enumerate(volts):
+        send(executor, probe, driver, v, T0_NS + (10 + i) * PERIOD_NS)
+    reply = _call(executor, zero, Trigger.Request())
+    assert reply.success, reply.message
+    mean = sum(1e-5 * v * v + 0.01 * v for v in volts[-5:]) / 5
+    coeffs = driver.binding.value.calibration.polynomial_v_to_m
+    assert coeffs[:2] == [1e-5, 0.01] and coeffs[2] == pytest.approx(-mean, abs=1e-15)
+    assert list(driver.get_parameter('calibration.polynomial_v_to_m').value) == coeffs

@@ -84,6 +84,12 @@ class LvdtDriverParams(Params):
                                             'than this ahead of the node clock is refused '
                                             '(counted), never published', lo=0.0, hi=1.0,
                                             read_only=True)
+    zero_samples: int = param(100, 'the zero service averages the last this many sane '
+                              'readings (all since the last fault or parameter change)',
+                              lo=1, hi=100000)
+    zero_max_spread_m: float = param(1e-3, 'the zero service refuses when those readings '
+                                     'spread (max - min) more than this: not at rest',
+                                     lo=0.0, lo_open=True, hi=0.1)
     calibration: CalibrationParams = nested(CalibrationParams)
     iio: IioParams = nested(IioParams, read_only=True)
     serial: SerialParams = nested(SerialParams, read_only=True)
