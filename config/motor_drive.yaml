@@ -28,6 +28,12 @@ motor_drive:
       torque_nm_per_unit: 0.0        # 0: per mille of the rated torque (0x6076)
       heartbeat_period_ms: 100       # the drive's producer heartbeat (0x1017)
       heartbeat_timeout_s: 0.5       # no heartbeat for this long: fault, motor stopped
+      host_node_id: 127              # the host's own heartbeat (0x77F), which the drive
+                                     #   watches; not the drive's node_id
+      host_heartbeat_period_ms: 100  # the host sends it this often
+      host_heartbeat_timeout_ms: 300 # none for this long: the drive quick-stops the motor by
+                                     #   itself (host killed, bus cut); > 2 x the period;
+                                     #   0: the drive does not watch the host (unsafe)
       tpdo_period_ms: 10             # feedback PDO event timer
       pdo_timeout_s: 0.1             # no feedback PDO for this long: fault, motor stopped
       sdo_timeout_s: 0.3

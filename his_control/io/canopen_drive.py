@@ -4,7 +4,21 @@ Built on python-canopen: one ``canopen.Network`` on a python-can bus (``socketca
 rig; ``virtual`` or ``socketcand`` against the simulated drive), one ``RemoteNode`` with the
 drive's EDS. :meth:`CanopenDrive.open` checks the node answers (identity 0x1018, statusword)
 and configures it by SDO in pre-operational: profile velocity mode (0x6060 = 3, checked in
-0x6061), the PDOs, the producer heartbeat; then starts it (NMT operational).
+0x6061), the PDOs, the producer heartbeat, the drive's supervision of the host (below); then
+starts it (NMT operational).
+
+The drive supervises the host (CiA 301 heartbeat consumer): from :meth:`CanopenDrive.open` to
+:meth:`CanopenDrive.close` the host sends its own heartbeat (0x700 + ``host_node_id``, NMT
+state operational, every ``host_heartbeat_period_ms``) from a thread of this process, and
+configures the drive to expect it: 0x1016:01 = host_node_id << 16 | host_heartbeat_timeout_ms,
+and the abort connection option 0x6007 = 3 (quick stop) where the drive has that object. A
+host that dies (SIGKILL, a crash, the process stopped) or a bus cut stops its heartbeat, and
+the drive quick-stops the motor by itself within the timeout, the last target velocity
+notwithstanding. ``host_heartbeat_timeout_ms = 0`` turns that off (0x1016:01 = 0): unsafe,
+the drive then keeps running at the last target when the host goes. The heartbeat is a
+thread's, not the kernel's (socketcan's broadcast manager would go on sending for a stopped
+process); a host process that is alive but hung keeps it, so the host's own command timeout
+and supervision still matter.
 
 PDOs (a PDO holds 8 bytes, so statusword, velocity and position do not fit in one):
 
@@ -43,6 +57,7 @@ from typing import Any
 import canopen
 from canopen.emcy import EmcyError
 from canopen.nmt import NMT_STATES
+from canopen.objectdictionary import ODArray, ODRecord
 from canopen.pdo import PdoMap
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
@@ -78,6 +93,11 @@ class CanopenDriveConfig:
     ``current_a_per_unit``/``torque_nm_per_unit``: 0 = per mille of the rated current
     (0x6075, mA) / torque (0x6076, mNm) read from the drive; not reported when neither.
     ``vendor_id``/``product_code``: -1 accepts any drive, else open() refuses another.
+
+    ``host_node_id``: the node id of the host's own heartbeat (1..127, not the drive's; 127 by
+    default, the top of the range, which drives are rarely given); the drive watches it for
+    ``host_heartbeat_timeout_ms`` (more than twice ``host_heartbeat_period_ms``, at most
+    65535; 0: the drive does not watch the host, unsafe, see the module).
     """
 
     eds_path: str = 'drives/cia402_velocity.eds'
@@ -93,6 +113,9 @@ class CanopenDriveConfig:
     torque_nm_per_unit: float = 0.0
     heartbeat_period_ms: int = 100
     heartbeat_timeout_s: float = 0.5
+    host_node_id: int = 127
+    host_heartbeat_period_ms: int = 100
+    host_heartbeat_timeout_ms: int = 300
     tpdo_period_ms: int = 10
     pdo_timeout_s: float = 0.1
     sdo_timeout_s: float = 0.3
@@ -125,6 +148,18 @@ class CanopenDriveConfig:
             refuse('heartbeat_period_ms', 'must be 1..65535 (0x1017 is 16 bits)')
         if self.heartbeat_timeout_s * 1000 <= self.heartbeat_period_ms:
             refuse('heartbeat_timeout_s', 'must be longer than heartbeat_period_ms')
+        if not 1 <= self.host_node_id <= 127:
+            refuse('host_node_id', 'a CANopen node id is 1..127')
+        if self.host_node_id == self.node_id:
+            refuse('host_node_id', f'must differ from node_id (the drive\'s, {self.node_id})')
+        if not 1 <= self.host_heartbeat_period_ms <= 65535:
+            refuse('host_heartbeat_period_ms', 'must be 1..65535')
+        timeout = self.host_heartbeat_timeout_ms
+        if timeout != 0 and not 2 * self.host_heartbeat_period_ms < timeout <= 65535:
+            refuse('host_heartbeat_timeout_ms', f'must be more than twice '
+                   f'host_heartbeat_period_ms ({self.host_heartbeat_period_ms} ms) and at '
+                   f'most 65535 (0x1016 holds 16 bits), or 0 (the drive does not watch the '
+                   f'host: unsafe)')
         if not 1 <= self.tpdo_period_ms <= 65535:
             refuse('tpdo_period_ms', 'must be 1..65535 (the event timer is 16 bits)')
         if self.pdo_timeout_s * 1000 <= self.tpdo_period_ms:
@@ -172,6 +207,74 @@ class CanopenDriveConfig:
         return f'{self.interface}:{self.channel}'
 
 
+def _consumer_record(od: canopen.ObjectDictionary) -> ODRecord | ODArray | None:
+    """The EDS's 0x1016 if it has a sub-index 1, else None."""
+    if cia402.CONSUMER_HEARTBEAT not in od:
+        return None
+    record = od[cia402.CONSUMER_HEARTBEAT]
+    if isinstance(record, (ODRecord, ODArray)) and 1 in record:
+        return record
+    return None
+
+
+class HostHeartbeat:
+    """The host's heartbeat (CiA 301): 0x700 + ``node_id``, one byte, NMT operational, every
+    ``period_s`` from a daemon thread of this process, until :meth:`stop`. A failed send is
+    counted and logged once (the first after a success) and retried on the next period; after
+    a stall the next one goes out at once, never a burst."""
+
+    def __init__(self, network: canopen.Network, node_id: int, period_s: float) -> None:
+        self.network = network
+        self.can_id = cia402.HEARTBEAT_COB_BASE + node_id
+        self.period_s = period_s
+        self.sent = 0
+        self.errors = 0
+        self.last_error = ''
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name=f'host-heartbeat-0x{self.can_id:03X}')
+
+    def start(self) -> HostHeartbeat:
+        self._thread.start()
+        return self
+
+    def beat(self) -> None:
+        """One heartbeat now, from the caller's thread (after the drive's consumer was set:
+        its monitoring starts with the first heartbeat it receives)."""
+        self.network.send_message(self.can_id, bytes([cia402.NMT_OPERATIONAL]))
+        self.sent += 1
+
+    def stop(self) -> None:
+        """No heartbeat after this returns; safe twice."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive() and not self._stop.is_set()
+
+    def _run(self) -> None:
+        due = time.monotonic()
+        failing = False
+        while not self._stop.is_set():
+            try:
+                self.network.send_message(self.can_id, bytes([cia402.NMT_OPERATIONAL]))
+                self.sent += 1
+                if failing:
+                    _LOG.warning('host heartbeat 0x%03X: sent again', self.can_id)
+                failing = False
+            except Exception as exc:   # the bus failing: the drive will stop by itself
+                self.errors += 1
+                self.last_error = f'{type(exc).__name__}: {exc}'
+                if not failing:
+                    _LOG.warning('host heartbeat 0x%03X not sent: %s', self.can_id,
+                                 self.last_error)
+                failing = True
+            due = max(due + self.period_s, time.monotonic())
+            self._stop.wait(due - time.monotonic())
+
+
 class CanopenDrive:
     """A CiA 402 drive in profile velocity mode, as a :class:`MotorDrive`."""
 
@@ -179,6 +282,7 @@ class CanopenDrive:
         self.config = config
         self._network: canopen.Network | None = None
         self._node: canopen.RemoteNode | None = None
+        self.host_heartbeat: HostHeartbeat | None = None
         self._identity: DriveIdentity | None = None
         self._lock = threading.Lock()
         self._status_changed = threading.Condition(self._lock)
@@ -230,6 +334,11 @@ class CanopenDrive:
         if missing:
             raise ConfigError(f'canopen_drive.eds_path={str(path)!r}: no object(s) '
                               f'{", ".join(missing)} (a CiA 402 velocity drive needs them)')
+        if cfg.host_heartbeat_timeout_ms and _consumer_record(od) is None:
+            raise ConfigError(
+                f'canopen_drive.eds_path={str(path)!r}: no consumer heartbeat object '
+                f'0x1016:01, so the drive cannot watch the host (host_heartbeat_timeout_ms = '
+                f'0 runs without it: unsafe, the drive keeps running when the host goes)')
         node = canopen.RemoteNode(cfg.node_id, od)
         node.sdo.RESPONSE_TIMEOUT = cfg.sdo_timeout_s
         node.sdo.MAX_RETRIES = 1
@@ -375,7 +484,9 @@ class CanopenDrive:
             problems=tuple(problems))
 
     def close(self) -> None:
-        """Disable voltage if still enabled (best effort), stop, leave the bus; safe twice."""
+        """Disable voltage if still enabled (best effort), stop the host's heartbeat, leave the
+        bus; safe twice. The drive's consumer stays set: it reports the host gone (EMCY 0x8130)
+        after the timeout, and stops the motor if the disable did not arrive."""
         network, self._network = self._network, None
         self._identity = None
         if network is None:
@@ -386,6 +497,7 @@ class CanopenDrive:
                 self._write_rpdo(cia402.CW_DISABLE_VOLTAGE, 0)
         except Exception as exc:
             _LOG.warning('canopen drive: disable at close failed: %s', exc)
+        self._stop_host_heartbeat()
         try:
             network.disconnect()
         except Exception as exc:
@@ -447,8 +559,10 @@ class CanopenDrive:
     def _configure(self, now_ns: int) -> None:
         cfg = self.config
         node = self._checked_node()
-        step = 'NMT pre-operational'
+        step = 'host heartbeat'
         try:
+            self._start_host_heartbeat()
+            step = 'NMT pre-operational'
             node.nmt.state = 'PRE-OPERATIONAL'
             step = 'modes of operation 0x6060 = 3'
             node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.PROFILE_VELOCITY_MODE
@@ -463,6 +577,13 @@ class CanopenDrive:
             self._map_pdos(node)
             step = 'producer heartbeat 0x1017'
             node.sdo[cia402.PRODUCER_HEARTBEAT].raw = cfg.heartbeat_period_ms
+            step = 'abort connection option 0x6007 = 3 (quick stop)'
+            if cia402.ABORT_CONNECTION_OPTION in node.object_dictionary:
+                node.sdo[cia402.ABORT_CONNECTION_OPTION].raw = cia402.ABORT_QUICK_STOP
+            step = 'consumer heartbeat 0x1016:01 (the host\'s heartbeat)'
+            self._configure_consumer(node)
+            if self.host_heartbeat is not None:
+                self.host_heartbeat.beat()     # the drive's monitoring starts now
             step = 'statusword 0x6041'
             statusword = self._upload_int(cia402.STATUSWORD, 0)
             with self._lock:
@@ -482,6 +603,43 @@ class CanopenDrive:
         self._seen_hb, self._hb_stamp_ns = 0, now_ns
         self._seen_tpdo = {}
         self._tpdo_stamp_ns = {number: now_ns for number in self._tpdo_names}
+
+    def _start_host_heartbeat(self) -> None:
+        if self.host_heartbeat is None and self._network is not None:
+            self.host_heartbeat = HostHeartbeat(
+                self._network, self.config.host_node_id,
+                self.config.host_heartbeat_period_ms / 1000.0).start()
+
+    def _stop_host_heartbeat(self) -> None:
+        heartbeat, self.host_heartbeat = self.host_heartbeat, None
+        if heartbeat is not None:
+            heartbeat.stop()
+
+    def _configure_consumer(self, node: canopen.RemoteNode) -> None:
+        """0x1016:01 = the host's node id and timeout (0: off), read back; sub 0 raised to 1
+        where the drive shows 0 and lets it be written. A drive whose EDS has no 0x1016:01
+        cannot watch the host: ConfigError unless the timeout is 0."""
+        cfg = self.config
+        record = _consumer_record(node.object_dictionary)
+        if record is None:
+            return   # only with the timeout 0 (open() refuses such an EDS otherwise)
+        if cfg.host_heartbeat_timeout_ms == 0:
+            _LOG.warning('canopen drive: node %d does not watch the host '
+                         '(host_heartbeat_timeout_ms = 0): it keeps running at the last '
+                         'target velocity if the host goes', cfg.node_id)
+        entry = (0 if cfg.host_heartbeat_timeout_ms == 0 else
+                 cia402.consumer_heartbeat_entry(cfg.host_node_id,
+                                                 cfg.host_heartbeat_timeout_ms))
+        if 0 in record and self._upload_int(cia402.CONSUMER_HEARTBEAT, 0) < 1:
+            if not record[0].writable:
+                raise DriveError(f'node {cfg.node_id}: 0x1016:00 shows no consumer '
+                                 f'heartbeat entry and is read-only')
+            node.sdo[cia402.CONSUMER_HEARTBEAT][0].raw = 1
+        node.sdo[cia402.CONSUMER_HEARTBEAT][1].raw = entry
+        back = self._upload_int(cia402.CONSUMER_HEARTBEAT, 1)
+        if back != entry:
+            raise DriveError(f'node {cfg.node_id}: 0x1016:01 reads 0x{back:08X} after '
+                             f'writing 0x{entry:08X}')
 
     def _wait_operational(self) -> None:
         """Wait for a heartbeat that shows NMT operational (the start confirmed, the

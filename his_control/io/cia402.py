@@ -17,8 +17,15 @@ PRODUCER_HEARTBEAT = 0x1017
 IDENTITY = 0x1018
 #: 0x1018's sub-indexes.
 IDENTITY_SUBS = {'vendor_id': 1, 'product_code': 2, 'revision': 3, 'serial': 4}
+#: Heartbeat frames (and the boot-up message) are sent on 0x700 + the producer's node id.
+HEARTBEAT_COB_BASE = 0x700
+#: The NMT state byte of a heartbeat from a node in operational.
+NMT_OPERATIONAL = 0x05
+#: EMCY error code of a heartbeat (or life guarding) event: monitoring 0x81xx, CAN 0x8130.
+EMCY_HEARTBEAT_ERROR = 0x8130
 
 # Drive profile (CiA 402) objects.
+ABORT_CONNECTION_OPTION = 0x6007
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -33,6 +40,14 @@ TARGET_VELOCITY = 0x60FF
 
 #: Modes of operation (0x6060): the one this package drives.
 PROFILE_VELOCITY_MODE = 3
+
+#: Abort connection option codes (0x6007): the drive's reaction to a lost connection (a
+#: heartbeat error, bus off): nothing, a fault, disable voltage, or the quick stop command.
+#: Negative values are the manufacturer's.
+ABORT_NO_ACTION = 0
+ABORT_FAULT = 1
+ABORT_DISABLE_VOLTAGE = 2
+ABORT_QUICK_STOP = 3
 
 # Controlword commands (bits 0-3 and 7).
 CW_DISABLE_VOLTAGE = 0x00
@@ -68,6 +83,20 @@ _STATE_BITS = {state: value for _, value, state in _STATUS_PATTERNS}
 #: Every state of the power state machine, in the order of the standard's figure.
 CIA402_STATES = tuple(state for _, _, state in _STATUS_PATTERNS)
 FAULT_STATES = ('fault_reaction_active', 'fault')
+
+
+def consumer_heartbeat_entry(node_id: int, time_ms: int) -> int:
+    """A consumer heartbeat time entry (0x1016:01..): the producer's node id in bits 16-23, the
+    time in ms in bits 0-15 (0: that entry off). ValueError outside those ranges."""
+    if not 0 <= node_id <= 127 or not 0 <= time_ms <= 0xFFFF:
+        raise ValueError(f'consumer heartbeat node {node_id} (0..127), time {time_ms} ms '
+                         f'(0..65535)')
+    return node_id << 16 | time_ms
+
+
+def decode_consumer_heartbeat(entry: int) -> tuple[int, int]:
+    """(node id, time in ms) of a 0x1016 entry; bits 24-31 are reserved (ignored)."""
+    return (entry >> 16) & 0xFF, entry & 0xFFFF
 
 
 def decode_statusword(statusword: int) -> str:

@@ -90,6 +90,14 @@ class CanopenParams(Params):
                                      hi=65535)
     heartbeat_timeout_s: float = param(0.5, 'no heartbeat for this long: a fault (longer '
                                        'than the period)', lo=0.0, lo_open=True, hi=60.0)
+    host_node_id: int = param(127, 'node id of the host\'s own heartbeat, which the drive '
+                              'watches (not the drive\'s node_id)', lo=1, hi=127)
+    host_heartbeat_period_ms: int = param(100, 'the host\'s heartbeat period', lo=1,
+                                          hi=65535)
+    host_heartbeat_timeout_ms: int = param(300, 'the drive quick-stops the motor when the '
+                                           'host\'s heartbeat is missing this long (0x1016; '
+                                           'more than twice the period; 0: the drive does '
+                                           'not watch the host, unsafe)', lo=0, hi=65535)
     tpdo_period_ms: int = param(10, 'event timer of the feedback TPDOs', lo=1, hi=65535)
     pdo_timeout_s: float = param(0.1, 'no feedback TPDO for this long: a fault (longer than '
                                  'the period)', lo=0.0, lo_open=True, hi=60.0)

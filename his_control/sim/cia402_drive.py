@@ -10,9 +10,24 @@ is left to the caller: :meth:`commanded_speed_rad_s` is what the motor is told,
 :meth:`set_feedback` what the drive measures (the rig's motor state), both SI; the drive's
 units are converted here once, as the host's configuration does.
 
-Faults for tests: :meth:`inject` ``'mute'`` (no SDO answers, no heartbeat, no PDOs),
-``'heartbeat_stop'``, ``'pdo_stop'``, ``'fault'`` (to fault with an EMCY, latched until the
-host's fault reset, which only succeeds after :meth:`clear` removed the cause).
+The drive supervises the host (CiA 301 heartbeat consumer, one entry): with 0x1016:01 =
+node id << 16 | time in ms (time 0: off), it watches that node's heartbeat; monitoring starts
+with the first heartbeat received (after the entry is written, and again after each loss).
+None within the time after the last one is a heartbeat error: EMCY 0x8130 (counted in
+:attr:`SimulatedCia402Drive.heartbeat_errors`) and the reaction of the abort connection
+option 0x6007: 0 none (the motor keeps running), 1 a fault (code 0x8130), 2 disable voltage,
+3 the quick stop command (to quick stop active from operation enabled; the EDS's quick stop
+option 6 keeps it there); a manufacturer's (negative) code counts as a fault. After a quick
+stop for a lost host the way back is through switch on disabled (disable voltage, then the
+enable sequence), never straight back by enable operation. The host's heartbeat back ends the
+error: the error code cleared and EMCY 0x0000 sent, or, after a fault, the cause gone so
+that the host's fault reset succeeds.
+
+Faults for tests: :meth:`inject` ``'mute'`` (off the bus: no SDO answers, no heartbeat, no
+PDOs, and nothing heard either, so the host's heartbeat is lost too and the drive stops the
+motor by itself), ``'heartbeat_stop'``, ``'pdo_stop'``, ``'fault'`` (to fault with an EMCY,
+latched until the host's fault reset, which only succeeds after :meth:`clear` removed the
+cause).
 
 Threads: canopen's callbacks run on the network's python-can Notifier thread, the TPDO timer
 on its own; the rig calls the coupling methods from a third. One lock guards the state.
@@ -137,6 +152,15 @@ class SimulatedCia402Drive:
         self._pdo_stopped = False
         self._pdo_dirty = True
         self._tpdo_due: dict[int, float] = {}
+        # Heartbeat consumer (0x1016:01): the node watched (0: none), its time, the last
+        # heartbeat (None: waiting for the first), a loss standing until the next one.
+        self._consumer_node = 0
+        self._consumer_time_s = 0.0
+        self._consumer_cob: int | None = None
+        self._consumer_last: float | None = None
+        self._consumer_lost = False
+        self._quick_stopped_for_host = False
+        self.heartbeat_errors = 0
         self.rpdo_count = 0
         self.tpdo_count = 0
         self.emcy_sent: list[int] = []
@@ -153,6 +177,8 @@ class SimulatedCia402Drive:
             self._node.set_data(cia402.IDENTITY, sub, struct.pack('<I', value & 0xFFFFFFFF))
         self._rated_current_ma = self._od_number(0x6075, 0)
         self._rated_torque_mnm = self._od_number(0x6076, 0)
+        if cia402.CONSUMER_HEARTBEAT in od:
+            self._set_consumer(self._od_number(cia402.CONSUMER_HEARTBEAT, 1))
         self._stop = threading.Event()
         self._timer: threading.Thread | None = None
         self._started = False
@@ -225,6 +251,18 @@ class SimulatedCia402Drive:
     def nmt_state(self) -> str:
         return str(self._node.nmt.state)
 
+    @property
+    def consumer(self) -> tuple[int, float]:
+        """The heartbeat consumer's (node id, time in s); (0, 0.0) when off."""
+        with self._lock:
+            return self._consumer_node, self._consumer_time_s
+
+    @property
+    def host_heartbeat_lost(self) -> bool:
+        """A heartbeat error stands: none from the watched node since it was lost."""
+        with self._lock:
+            return self._consumer_lost
+
     def commanded_speed_rad_s(self) -> float:
         """The speed the motor is told to run at: the target velocity in rad/s in operation
         enabled and profile velocity mode, 0 in every other state (quick stop included)."""
@@ -292,7 +330,8 @@ class SimulatedCia402Drive:
 
     def clear(self) -> None:
         """Remove every injection: answers again, heartbeat and PDOs resume, a fault's cause
-        is gone (the drive stays in fault until the host's fault reset)."""
+        is gone (the drive stays in fault until the host's fault reset). A lost host stays lost
+        until its next heartbeat."""
         with self._lock:
             if self._muted:
                 self._muted = False
@@ -328,7 +367,7 @@ class SimulatedCia402Drive:
         return ms / 1000.0 if ms > 0 else math.inf
 
     def _run_timer(self) -> None:
-        """Send each TPDO when its event timer runs out."""
+        """Send each TPDO when its event timer runs out; check the heartbeat consumer."""
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
@@ -338,7 +377,80 @@ class SimulatedCia402Drive:
                 if due:
                     self._send_tpdos(due)
                 next_due = min(self._tpdo_due.values(), default=now + _MAX_TIMER_WAIT_S)
+                next_due = min(next_due, self._check_consumer(time.monotonic()))
             self._stop.wait(max(0.001, min(next_due - time.monotonic(), _MAX_TIMER_WAIT_S)))
+
+    # -- heartbeat consumer (lock held) -----------------------------------------------
+
+    def _set_consumer(self, entry: int) -> None:
+        """Take a 0x1016:01 value: watch that node (re-subscribed), monitoring anew."""
+        node, time_ms = cia402.decode_consumer_heartbeat(entry)
+        if self._consumer_cob is not None:
+            self._network.unsubscribe(self._consumer_cob, self._on_host_heartbeat)
+            self._consumer_cob = None
+        self._consumer_node, self._consumer_time_s = (node, time_ms / 1000.0) \
+            if node and time_ms else (0, 0.0)
+        self._consumer_last = None
+        if self._consumer_node:
+            self._consumer_cob = cia402.HEARTBEAT_COB_BASE + self._consumer_node
+            self._network.subscribe(self._consumer_cob, self._on_host_heartbeat)
+
+    def _check_consumer(self, now: float) -> float:
+        """A heartbeat error if the watched node's is overdue; when to look again."""
+        if not self._consumer_time_s or self._consumer_last is None or self._stopped:
+            return math.inf
+        deadline = self._consumer_last + self._consumer_time_s
+        if now <= deadline:
+            return deadline
+        self._consumer_last = None           # monitoring restarts with the next heartbeat
+        self._consumer_lost = True
+        self.heartbeat_errors += 1
+        _LOG.warning('simulated drive %d: heartbeat of node %d lost (none for %.3f s)',
+                     self.node_id, self._consumer_node, now - deadline + self._consumer_time_s)
+        self._react_to_lost_host()
+        return math.inf
+
+    def _react_to_lost_host(self) -> None:
+        """EMCY 0x8130 and the reaction 0x6007 names (see the module)."""
+        code = cia402.EMCY_HEARTBEAT_ERROR
+        option = self._od_number(cia402.ABORT_CONNECTION_OPTION, 0, signed=True) \
+            if cia402.ABORT_CONNECTION_OPTION in self._node.object_dictionary \
+            else cia402.ABORT_FAULT
+        if option == cia402.ABORT_FAULT or option < 0 or option > cia402.ABORT_QUICK_STOP:
+            if self._state in cia402.FAULT_STATES:   # already in fault: its cause stays
+                self._send_emcy(code)
+            else:
+                self._raise_fault(code)
+            return
+        self._error_code = code
+        self._error_register = error_register_for(code)
+        self._send_emcy(code)
+        if option == cia402.ABORT_DISABLE_VOLTAGE:
+            self._set_state(cia402.device_transition(self._state, cia402.CW_DISABLE_VOLTAGE))
+        elif option == cia402.ABORT_QUICK_STOP:
+            state = cia402.device_transition(self._state, cia402.CW_QUICK_STOP)
+            self._quick_stopped_for_host = state == 'quick_stop_active'
+            self._set_state(state)
+
+    def _on_host_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            if self._muted or self._stopped or \
+                    can_id != cia402.HEARTBEAT_COB_BASE + self._consumer_node:
+                return
+            self._consumer_last = time.monotonic()
+            if not self._consumer_lost:
+                return
+            self._consumer_lost = False
+            _LOG.info('simulated drive %d: heartbeat of node %d back', self.node_id,
+                      self._consumer_node)
+            if self._fault_cause == cia402.EMCY_HEARTBEAT_ERROR:
+                self._fault_cause = None         # the host's fault reset succeeds now
+            elif self._state not in cia402.FAULT_STATES and \
+                    self._error_code == cia402.EMCY_HEARTBEAT_ERROR:
+                self._error_code = 0
+                self._error_register = 0
+                self._send_emcy(0x0000)
+            self._changed.notify_all()
 
     def _send_tpdos(self, numbers: list[int]) -> int:
         """Fill and send the given TPDOs (lock held); each restarts its event timer."""
@@ -419,6 +531,12 @@ class SimulatedCia402Drive:
                 self._mode = mode
             elif index == cia402.TARGET_VELOCITY:
                 self._target = int.from_bytes(data[:4], 'little', signed=True)
+            elif index == cia402.CONSUMER_HEARTBEAT and subindex == 1:
+                entry = int.from_bytes(data[:4], 'little')
+                node, time_ms = cia402.decode_consumer_heartbeat(entry)
+                if time_ms and node in (0, self.node_id) or node > 127:
+                    raise SdoAbortedError(ABORT_VALUE_RANGE)
+                self._set_consumer(entry)
             elif 0x1400 <= index <= 0x1BFF:
                 self._pdo_dirty = True
             self._changed.notify_all()
@@ -456,7 +574,10 @@ class SimulatedCia402Drive:
             self._error_code = 0
             self._error_register = 0
             self._send_emcy(0x0000)                  # error reset
-        self._set_state(cia402.device_transition(self._state, word, previous))
+        state = cia402.device_transition(self._state, word, previous)
+        if self._quick_stopped_for_host and state == 'operation_enabled':
+            return   # back from a lost host's quick stop only through switch on disabled
+        self._set_state(state)
 
     def _raise_fault(self, code: int) -> None:
         self._fault_cause = code & 0xFFFF
@@ -480,11 +601,14 @@ class SimulatedCia402Drive:
         if state == self._state:
             return
         self._state = state
+        if state != 'quick_stop_active':
+            self._quick_stopped_for_host = False
         self._changed.notify_all()
         self.publish(only_index=cia402.STATUSWORD)   # change of state: send it now
 
-    def _od_number(self, index: int, subindex: int) -> int:
+    def _od_number(self, index: int, subindex: int, signed: bool = False) -> int:
         try:
-            return int.from_bytes(self._node.get_data(index, subindex), 'little')
+            return int.from_bytes(self._node.get_data(index, subindex), 'little',
+                                  signed=signed)
         except SdoAbortedError:
             return 0

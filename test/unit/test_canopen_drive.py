@@ -194,15 +194,22 @@ def test_no_bus_is_refused_at_open() -> None:
         CanopenDrive(make_config('can0', interface='no_such_interface')).open(now())
 
 
-def test_mute_mid_run_is_heartbeat_lost_and_recovers(rig: Rig) -> None:
-    rig.open_and_enable()
-    poll_until(rig.drive, lambda fb: fb.enabled)
-    rig.sim.inject('mute')
-    fb = poll_until(rig.drive, has_problem('heartbeat lost'))
-    assert not fb.enabled
-    poll_until(rig.drive, has_problem('PDO overdue'))
-    rig.sim.clear()
-    assert poll_until(rig.drive, lambda fb: not fb.problems).enabled
+def test_mute_mid_run_is_heartbeat_lost_and_recovers() -> None:
+    # The host's supervision of a mute drive alone: the drive's of the host is off here (it
+    # would quick-stop the motor, and enable() would be needed after; see
+    # test_drive_heartbeat.py).
+    rig = Rig(host_heartbeat_timeout_ms=0)
+    try:
+        rig.open_and_enable()
+        poll_until(rig.drive, lambda fb: fb.enabled)
+        rig.sim.inject('mute')
+        fb = poll_until(rig.drive, has_problem('heartbeat lost'))
+        assert not fb.enabled
+        poll_until(rig.drive, has_problem('PDO overdue'))
+        rig.sim.clear()
+        assert poll_until(rig.drive, lambda fb: not fb.problems).enabled
+    finally:
+        rig.close()
 
 
 def test_heartbeat_stop_alone(rig: Rig) -> None:
