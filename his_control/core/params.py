@@ -214,7 +214,8 @@ def _flatten(mapping: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 #: The package's node names: a parameter file may hold sections for several of them
 #: (``lvdt_driver.yaml``: ``lvdt_left``, ``lvdt_right``), so none is taken for a typo.
 PACKAGE_NODES = ('sim_rig', 'lvdt_driver', 'lvdt_left', 'lvdt_right', 'roll_estimator',
-                 'lqr_controller', 'fvi_sweep', 'mcap_recorder', 'bag_player', 'control_loop')
+                 'lqr_controller', 'fvi_sweep', 'mcap_recorder', 'bag_player', 'control_loop',
+                 'motor_drive', 'roll_actuator', 'pressure_sensors')
 
 
 class ParamFileWarning(UserWarning):
