@@ -13,6 +13,8 @@ NODES = {
     'lqr_controller': 'his_control.ros.lqr_controller:main',
     'fvi_sweep': 'his_control.ros.fvi_sweep:main',
     'motor_drive': 'his_control.ros.motor_drive:main',   # the real rig's motor drive
+    'pressure_sensors': 'his_control.ros.pressure_sensors:main',   # the real rig's P1, P2
+    'roll_actuator': 'his_control.ros.roll_actuator:main',   # the real rig's roll actuator
     'mcap_recorder': 'his_control.ros.mcap_recorder:main',
     'bag_player': 'his_control.ros.bag_player:main',
     'control_loop': 'his_control.ros.control_loop:main',   # the loop's nodes in one process

@@ -44,6 +44,8 @@ NODES: dict[str, NodeSpec] = {spec.name: spec for spec in (
     NodeSpec('lqr_controller', 'lqr_controller', 'lqr_controller.yaml'),
     NodeSpec('fvi_sweep', 'fvi_sweep', 'fvi_sweep.yaml'),
     NodeSpec('motor_drive', 'motor_drive', 'motor_drive.yaml'),   # the real rig only
+    NodeSpec('pressure_sensors', 'pressure_sensors', 'pressure_sensors.yaml'),   # real rig
+    NodeSpec('roll_actuator', 'roll_actuator', 'roll_actuator.yaml'),   # the real rig only
     NodeSpec('mcap_recorder', 'mcap_recorder', None),
     NodeSpec('bag_player', 'bag_player', None),
 )}
