@@ -23,6 +23,8 @@ from his_control.ros.motor_drive import MotorDriveNode  # noqa: E402
 from his_control.ros.lvdt_driver import LvdtDriverNode  # noqa: E402
 from his_control.ros.mcap_recorder import McapRecorderNode  # noqa: E402
 from his_control.ros.msgs import STATE_QOS  # noqa: E402
+from his_control.ros.pressure_sensors import PressureSensorsNode  # noqa: E402
+from his_control.ros.roll_actuator import RollActuatorNode  # noqa: E402
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402
 
 
@@ -40,6 +42,10 @@ def test_every_node_reports_in_sim_time_without_a_clock(ros_context: Any, execut
         'mcap_recorder: bag': McapRecorderNode(context=ros_context, parameter_overrides=[
             sim, Parameter('output', value=str(tmp_path / 'bag')),
             Parameter('topics', value='/diagnostics')]),
+        'pressure_sensors: p1': PressureSensorsNode(context=ros_context,
+                                                    parameter_overrides=[sim]),
+        'roll_actuator: actuator': RollActuatorNode(context=ros_context,
+                                                    parameter_overrides=[sim]),
     }
     for node in nodes.values():
         executor.add_node(node)

@@ -27,7 +27,9 @@ from rclpy.parameter import Parameter  # noqa: E402
 from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
 from his_control.ros.lifecycle import ManagedNode  # noqa: E402
 from his_control.ros.lqr_controller import LqrControllerNode  # noqa: E402
+from his_control.ros.roll_actuator import RollActuatorNode  # noqa: E402
 from his_control.ros.runner import make_executor  # noqa: E402
+from his_control.sim.iio_device import rig_device  # noqa: E402
 
 #: The ROS 2 managed-node state machine (design.ros2.org/articles/node_lifecycle.html):
 #: the transitions each primary state has, id -> the state it ends in.
@@ -108,7 +110,14 @@ def _fvi(ctx: Any, ns: str, tmp_path: Path) -> ManagedNode:
         Parameter('output_dir', value=str(tmp_path / 'fvi'))])
 
 
-NODES = {'lqr_controller': _lqr, 'fvi_sweep': _fvi}
+def _roll(ctx: Any, ns: str, tmp_path: Path) -> ManagedNode:
+    dev = rig_device(tmp_path / ns.strip('/'))     # its simulated DAC and load cell
+    return RollActuatorNode(context=ctx, namespace=ns, parameter_overrides=[
+        Parameter('dac.device_dir', value=str(dev.dir)),
+        Parameter('load_cell.device_dir', value=str(dev.dir))])
+
+
+NODES = {'lqr_controller': _lqr, 'fvi_sweep': _fvi, 'roll_actuator': _roll}
 
 
 class Fleet:
@@ -133,7 +142,7 @@ class Fleet:
         node.destroy_node()
 
 
-@pytest.fixture(params=['lqr_controller', 'fvi_sweep'])
+@pytest.fixture(params=['lqr_controller', 'fvi_sweep', 'roll_actuator'])
 def fleet(request: Any, ros_context: Any, executor: Any, tmp_path: Path) -> Fleet:
     return Fleet(ros_context, executor, tmp_path, request.param)
 
@@ -190,7 +199,7 @@ def test_every_trigger_in_every_state(fleet: Fleet, state: str) -> None:
             fleet.drop(node)
 
 
-@pytest.mark.parametrize('kind', ['lqr_controller', 'fvi_sweep'])
+@pytest.mark.parametrize('kind', ['lqr_controller', 'fvi_sweep', 'roll_actuator'])
 def test_refused_requests_on_the_events_executor(ros_context: Any, tmp_path: Path,
                                                  kind: str) -> None:
     """The default executor of lqr_controller (rclpy's C++ events executor) calls the

@@ -39,6 +39,10 @@ from his_control.ros.lvdt_driver import LvdtDriverNode  # noqa: E402
 from his_control.ros.mcap_recorder import McapRecorderNode  # noqa: E402
 from his_control.ros.motor_drive import MotorDriveNode, MotorDriveParams  # noqa: E402
 from his_control.ros.params import descriptors  # noqa: E402
+from his_control.ros.pressure_sensors import PressureSensorsNode  # noqa: E402
+from his_control.ros.roll_actuator import RollActuatorNode  # noqa: E402
+from his_control.core.pressure import PressureSensorsParams  # noqa: E402
+from his_control.core.roll_actuator import RollActuatorParams  # noqa: E402
 from his_control.ros.roll_estimator import RollEstimatorNode  # noqa: E402
 from his_control.ros.runner import declare_executor  # noqa: E402
 from his_control.ros.sim_rig import SimRigNode  # noqa: E402
@@ -51,7 +55,8 @@ PARAMS: dict[str, type[Params]] = {
     'sim_rig': SimRigParams, 'lvdt_driver': LvdtDriverParams,
     'roll_estimator': RollEstimatorParams, 'lqr_controller': LqrControllerParams,
     'fvi_sweep': FviSweepParams, 'mcap_recorder': RecorderParams, 'bag_player': PlayerParams,
-    'motor_drive': MotorDriveParams}
+    'motor_drive': MotorDriveParams, 'pressure_sensors': PressureSensorsParams,
+    'roll_actuator': RollActuatorParams}
 
 
 # --- the dataclasses ----------------------------------------------------------------------
@@ -149,6 +154,8 @@ def _nodes(tmp_path: Path) -> dict[str, Callable[[Any], Any]]:
         'bag_player': lambda ctx: BagPlayerNode(context=ctx, parameter_overrides=[
             Parameter('bag', value=str(BAG)), Parameter('publish_clock', value=False),
             Parameter('delay_s', value=60.0)]),
+        'pressure_sensors': lambda ctx: PressureSensorsNode(context=ctx),
+        'roll_actuator': lambda ctx: RollActuatorNode(context=ctx),
     }
 
 

@@ -51,6 +51,9 @@ EXECUTABLES: dict[str, tuple[list[str], str]] = {
     'roll_estimator': ([], 'roll_estimator'),
     'lqr_controller': (['-p', 'autostart:=true', '-p', 'mode:=active'], 'lqr_controller'),
     'fvi_sweep': (['-p', 'output_dir:={tmp}/fvi'], 'fvi_sweep'),
+    # No IIO device here: each reports it on /diagnostics and lives (unconfigured).
+    'pressure_sensors': ([], 'pressure_sensors'),
+    'roll_actuator': ([], 'roll_actuator'),
     # Unconfigured (no drive on this machine): stop() has nothing open to stop.
     'motor_drive': ([], 'motor_drive'),
     'mcap_recorder': (['-p', 'all_topics:=true', '-p', 'output:={tmp}/bag{i}'],
