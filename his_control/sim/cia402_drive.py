@@ -47,6 +47,7 @@ from typing import Any
 
 import can
 import canopen
+from canopen.objectdictionary import ODVariable
 from canopen.pdo import PdoBase, PdoMap, PdoMaps
 from canopen.sdo import SdoAbortedError
 
@@ -262,6 +263,22 @@ class SimulatedCia402Drive:
         """A heartbeat error stands: none from the watched node since it was lost."""
         with self._lock:
             return self._consumer_lost
+
+    def read_object(self, index: int, subindex: int = 0, signed: bool = False) -> int:
+        """An object's value as the drive holds it (what the host configured), for tests."""
+        with self._lock:
+            data = self._node.get_data(index, subindex)
+        return int.from_bytes(data, 'little', signed=signed)
+
+    def write_object(self, index: int, subindex: int, value: int) -> None:
+        """Write an object as an SDO download would (the same checks and reactions; an
+        SdoAbortedError where the drive would abort), for tests."""
+        entry = self._node.object_dictionary[index]
+        var = entry if isinstance(entry, ODVariable) else entry[subindex]
+        signed = var.data_type in (0x02, 0x03, 0x04)   # INTEGER8/16/32
+        data = value.to_bytes(len(var) // 8, 'little', signed=signed)
+        with self._lock:
+            self._node.set_data(index, subindex, data, check_writable=True)
 
     def commanded_speed_rad_s(self) -> float:
         """The speed the motor is told to run at: the target velocity in rad/s in operation
