@@ -54,6 +54,9 @@ sim_rig:
       pressure_pa_per_v: 100000.0      # 0-10 V for 0-1 MPa
       load_cell_nm_per_v: 100.0
       roll_actuator_nm_per_v: 100.0
+    device_faults:                     # live: faults of the simulated devices (devices on)
+      drive: none                      # none, mute, heartbeat_stop, pdo_stop or fault
+      drive_error_code: 8976           # fault: its EMCY code (0x2310, over-current)
     half_car:                          # (interp.) plant: half_car; roll mode 2.115 Hz, 952 N*m/rad
       half_track_m: 0.5
       sprung_mass_kg: 40.0

@@ -84,7 +84,10 @@ def driver_params(iio_device_dir: str | Path, can_port: int, can_host: str = '12
     """The hardware drivers on the (simulated) devices: each LVDT driver on its IIO ADC
     channel of ``iio_device_dir``, ``motor_drive`` on the socketcand CAN bus at
     ``can_host:can_port`` and enabled at start. ``lockstep``: the drive is sent a command
-    only when one comes (no keep-alive), so a lock-stepped rig steps once per command."""
+    only when one comes (no keep-alive), so a lock-stepped rig steps once per command, and
+    the supervision both ways (the drive's heartbeat 2 s, its feedback PDOs 1 s, the host's
+    heartbeat at the drive 2 s; wall time) allows for a simulated drive in a process shared
+    with the physics and for processes stalled on a loaded machine."""
     device = str(iio_device_dir)
     return {
         'lvdt_left': {'backend': 'iio', 'iio.device_dir': device, 'iio.channel': 0},
@@ -92,7 +95,9 @@ def driver_params(iio_device_dir: str | Path, can_port: int, can_host: str = '12
         'motor_drive': {'backend': 'canopen', 'autostart': True,
                         'canopen.interface': 'socketcand', 'canopen.host': can_host,
                         'canopen.port': int(can_port), 'canopen.channel': 'can0',
-                        **({'resend_period_s': 0.0} if lockstep else {})},
+                        **({'resend_period_s': 0.0, 'canopen.heartbeat_timeout_s': 2.0,
+                            'canopen.pdo_timeout_s': 1.0,
+                            'canopen.host_heartbeat_timeout_ms': 2000} if lockstep else {})},
     }
 
 

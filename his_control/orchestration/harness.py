@@ -85,6 +85,7 @@ class GraphProbe(GraphOperator):
         self.nonfinite: list[str] = []      # topics that carried a non-finite number
         self.rig_ns: int | None = None      # the newest /clock (with ``clock``)
         self._pending: list[tuple[str, Any]] = []
+        self._lifecycle_clients: dict[str, Any] = {}
         self.answers: list[str] = []
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, DEEP)
         if clock:
@@ -179,6 +180,27 @@ class GraphProbe(GraphOperator):
                     self.answers.append(res.message)
             if time.monotonic() >= deadline:
                 return
+
+    def lifecycle(self, node: str, transition: str, timeout_s: float = 20.0) -> bool:
+        """Request the lifecycle ``transition`` ('configure', 'activate', 'deactivate',
+        'cleanup', 'shutdown') of the managed node ``node``; its success."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        client = self._lifecycle_clients.get(node)
+        if client is None:
+            client = self.node.create_client(ChangeState, f'{node}/change_state')
+            self._lifecycle_clients[node] = client
+        self.wait(f'{node}/change_state', client.service_is_ready, timeout_s)
+        ids = {'configure': Transition.TRANSITION_CONFIGURE,
+               'activate': Transition.TRANSITION_ACTIVATE,
+               'deactivate': Transition.TRANSITION_DEACTIVATE,
+               'cleanup': Transition.TRANSITION_CLEANUP,
+               'shutdown': Transition.TRANSITION_UNCONFIGURED_SHUTDOWN}
+        req = ChangeState.Request()
+        req.transition.id = ids[transition]
+        future = client.call_async(req)
+        self.wait(f'{node} {transition}', future.done, timeout_s)
+        return bool(future.result().success)
 
     def recording(self, topics: int, since: float = 0.0,
                   status: str = 'mcap_recorder: bag') -> bool:

@@ -43,7 +43,7 @@ from his_control.sim.rig import RigOutputs, RigSimulator, SimRigParams
 from his_control.sim.rig_devices import RigDevices
 
 #: Parameters that may change while running; the rest need a restart.
-_LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.')
+_LIVE_PREFIXES = ('fault_left.', 'fault_right.', 'drop.', 'device_faults.')
 #: At most this many samples are published to catch up in one timer tick (wall mode).
 _MAX_CATCH_UP = 10
 #: The interpreter's thread switch interval the rig asks for (see the physics thread).
@@ -99,10 +99,15 @@ class SimRigNode(Node):
         # Taken by the physics thread before each step, at most a queue's depth each: only the
         # newest command is in force, and a flood on either topic costs a bounded intake.
         self._inputs = PolledInputs(self)
+        self._pace_ns: int | None = None
         if self.devices is None:
             self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_command)
             self._inputs.add(WrenchStamped, 'disturbance/roll_moment', STATE_QOS,
                              self._on_disturbance)
+        elif p.lockstep:
+            # Lock step on devices: the rig paces itself on the controller's commands (their
+            # stamps only; what moves the motor is the drive's target).
+            self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_pace)
         self.create_service(Trigger, '~/drop_test', self._on_drop_test)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
@@ -203,6 +208,12 @@ class SimRigNode(Node):
         frozen = [k for k in after if after[k] != before[k] and not k.startswith(_LIVE_PREFIXES)]
         if frozen:
             raise ConfigError(f'{", ".join(frozen)} take effect only at start: restart sim_rig')
+        if new.device_faults != old.device_faults:
+            if self.devices is None:
+                raise ConfigError('device_faults: the rig simulates no devices '
+                                  '(devices.enabled is false)')
+            self.devices.set_faults(new.device_faults)
+            self.get_logger().warn(f'simulated drive fault: {new.device_faults.drive}')
         with self._lock:
             self.rig.set_faults(new.fault_left, new.fault_right)
             self.rig.params = new
@@ -219,6 +230,12 @@ class SimRigNode(Node):
             self.rig.offer_command(speed, stamp_to_ns(msg.header.stamp), self._receipt_ns())
         except (MessageError, SampleError) as exc:
             self._refusals.note('speed command', exc)
+
+    def _on_pace(self, msg: JointState) -> None:
+        """Devices in lock step: note the newest command stamp (never applied)."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self._pace_ns is None or stamp > self._pace_ns:
+            self._pace_ns = stamp
 
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
@@ -297,12 +314,18 @@ class SimRigNode(Node):
 
     def _lockstep_ready(self, p: SimRigParams) -> bool:
         """True when the command for the last sample is in (and, while a roll moment comes
-        every sample, its moment too), or the wait timed out. Devices: a new RPDO at the
-        drive since the last step (``motor_drive`` sends one per command)."""
+        every sample, its moment too), or the wait timed out. Devices: the controller's
+        command for the last sample is out and, while the drive follows commands, it has
+        taken a new one since the last step (``motor_drive`` sends one per command); a
+        drive stopped for a fault or disabled takes none, and the rig paces on the commands
+        alone."""
         if self._published == 0:
             return True
         if self.devices is not None:
-            if self.devices.commands_received() > self._rpdos_at_step:
+            commanded = self._pace_ns is not None and self._pace_ns >= self.rig.t_ns
+            taken = self.devices.commands_received() > self._rpdos_at_step or \
+                self.devices.drive.state != 'operation_enabled'
+            if commanded and taken:
                 return True
             if self._wall.now().nanoseconds - self._waiting_since > \
                     p.lockstep_timeout_s * NS:
@@ -418,6 +441,7 @@ class SimRigNode(Node):
         return {'devices': 'can+iio', 'can_port': d.port, 'iio_device_dir':
                 str(d.params.device_dir), 'drive_state': d.drive.state,
                 'drive_rpdos': d.commands_received(), 'drive_tpdos': d.drive.tpdo_count,
+                'drive_fault': self.binding.value.device_faults.drive,
                 'drive_commanded_rad_s': f'{d.command():.4f}'}
 
 

@@ -36,7 +36,7 @@ from his_control.core.lvdt.geometry import displacements
 from his_control.core.params import Params, nested, param
 from his_control.sim.half_car import HalfCarParams, release_state, roll_moment_plant
 from his_control.sim.lvdt_sensor import LvdtFaultParams, LvdtSensorSim, LvdtSimParams
-from his_control.sim.rig_devices import RigDeviceParams
+from his_control.sim.rig_devices import DeviceFaultParams, RigDeviceParams
 from his_control.core.units import NS
 
 
@@ -105,6 +105,7 @@ class SimRigParams(Params):
     drop: DropParams = nested(DropParams)
     half_car: HalfCarParams = nested(HalfCarParams, read_only=True)
     devices: RigDeviceParams = nested(RigDeviceParams, read_only=True)
+    device_faults: DeviceFaultParams = nested(DeviceFaultParams)
 
     def check(self) -> None:
         ratio = self.physics_rate_hz / self.publish_rate_hz

@@ -68,6 +68,22 @@ class RigDeviceParams(Params):
         return Path(self.iio_dir) / 'iio:device0'
 
 
+#: Faults of the simulated drive that ``device_faults.drive`` injects (see
+#: :meth:`his_control.sim.cia402_drive.SimulatedCia402Drive.inject`).
+DRIVE_FAULTS = ('none', 'mute', 'heartbeat_stop', 'pdo_stop', 'fault')
+
+
+@dataclass(frozen=True)
+class DeviceFaultParams(Params):
+    """Faults injected into the simulated devices while running (``device_faults.*``)."""
+
+    drive: str = param('none', 'the simulated drive: mute (off the bus: neither sends nor '
+                       'hears), heartbeat_stop, pdo_stop (no feedback PDOs), fault (a drive '
+                       'fault with its EMCY); none clears', choices=DRIVE_FAULTS)
+    drive_error_code: int = param(0x2310, 'fault: the EMCY error code (0x2310: continuous '
+                                  'over-current)', lo=0x1000, hi=0xFFFF)
+
+
 class RigDevices:
     """The simulated drive on its CAN bus, and the IIO folder (see the module doc)."""
 
@@ -96,6 +112,7 @@ class RigDevices:
                                           counts_per_rev=params.counts_per_rev,
                                           velocity_units_per_rad_s=vel).start()
         self._absent: dict[int, str] = {}     # ADC channel -> the fault standing for it
+        self._dac_volts = 0.0                 # the roll actuator DAC's last output
 
     def commands_received(self) -> int:
         """RPDOs the drive took in so far: a new one is a new command (the lock step)."""
@@ -106,10 +123,13 @@ class RigDevices:
         return self.drive.commanded_speed_rad_s()
 
     def roll_actuator_nm(self) -> float:
-        """The roll actuator's commanded moment (N*m) from its DAC output; 0 when the output
-        cannot be read (an actuator without a command holds no moment)."""
+        """The roll actuator's commanded moment (N*m) from its DAC output. A read that finds
+        no value (the file caught between a writer's truncate and write: sysfs is atomic, the
+        simulated folder is not) keeps the last value, as the DAC's output holds."""
         volts = self.iio.output_volts(ROLL_ACTUATOR)
-        return 0.0 if volts is None else volts * self.params.roll_actuator_nm_per_v
+        if volts is not None:
+            self._dac_volts = volts
+        return self._dac_volts * self.params.roll_actuator_nm_per_v
 
     def write(self, t_ns: int, motor_angle_rad: float, motor_speed_rad_s: float,
               lvdt_left_v: float | None, lvdt_right_v: float | None, p1_pa: float,
@@ -140,6 +160,12 @@ class RigDevices:
                 self._absent[k] = want
         if volts is not None and not math.isnan(volts):
             self.iio.set_input_volts(k, volts)
+
+    def set_faults(self, faults: DeviceFaultParams) -> None:
+        """Inject the drive fault ``faults.drive`` (clearing any other first), or clear."""
+        self.drive.clear()
+        if faults.drive != 'none':
+            self.drive.inject(faults.drive, faults.drive_error_code)
 
     def close(self) -> None:
         """Stop the drive and the hub; safe twice."""

@@ -8,12 +8,17 @@ than making samples late; every figure is judged in rig time.
 
 The drop tests (step, passive, moderate, aggressive) give the same peaks and settling as the
 topic path (the main job's figures: 4.560, 4.003 and 2.602 deg; settling 5.00 s passive).
+Then the drive's faults, injected in the simulated drive mid-drop (``device_faults.drive``),
+each with what the motor did and when, in rig time: the time from the injection to the first
+of 20 rig samples in a row at exactly zero applied speed; then the recovery as an operator
+does it (clear, ``~/fault_reset`` or deactivate, activate).
 """
 from __future__ import annotations
 
 import os
-from pathlib import Path
+import time
 from typing import Any, Iterator
+
 
 import pytest
 
@@ -21,6 +26,8 @@ rclpy = pytest.importorskip('rclpy')
 pytest.importorskip('canopen')
 
 from rclpy.context import Context  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
 
 from his_control.core.closed_loop import drop_result  # noqa: E402
 from his_control.domains import claim_domain  # noqa: E402
@@ -30,6 +37,8 @@ from his_control.orchestration.description import (HARDWARE_LOOP, SIM_TIME,  # n
                                                    start_node)
 from his_control.orchestration.experiment import RUNS, Operator, run_drop  # noqa: E402
 from his_control.orchestration.graph import Graph  # noqa: E402
+from his_control.orchestration.harness import RigClock  # noqa: E402
+from his_control.core.units import NS  # noqa: E402
 
 #: The topic path's drop-test peaks (deg), step drops in lock step (the main job's run).
 TOPIC_PATH_PEAK_DEG = {'passive': 4.560, 'moderate': 4.003, 'aggressive': 2.602}
@@ -41,9 +50,16 @@ RTF = 4.0
 SINGLE = {'executor': 'single'}
 
 
-@pytest.fixture
-def hardware_graph(tmp_path: Path) -> Iterator[tuple[Operator, Graph]]:
-    """The hardware loop on simulated devices, the controller passive, the drive enabled."""
+ERROR = 2
+#: Consecutive rig samples at exactly zero applied speed that count as "the motor stopped".
+HOLD = 20
+
+
+@pytest.fixture(scope='module')
+def hardware_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Operator, Graph]]:
+    """The hardware loop on simulated devices, the controller passive, the drive enabled
+    (once for the module; every test leaves it so)."""
+    tmp_path = tmp_path_factory.mktemp('hardware_path')
     port = free_tcp_port()
     iio = tmp_path / 'iio'
     with claim_domain() as claim:
@@ -74,6 +90,10 @@ def hardware_graph(tmp_path: Path) -> Iterator[tuple[Operator, Graph]]:
 
 
 def _ready(op: Operator) -> bool:
+    """The drive enabled and a valid estimate; fails at once when motor_drive stopped the
+    motor for a fault (a wait on progress would otherwise crawl on)."""
+    fault = op.value('motor_drive: drive', 'fault')
+    assert fault in (None, 'none'), f'motor_drive stopped for a fault at start: {fault}'
     return op.value('motor_drive: drive', 'drive_state') == 'operation_enabled' and \
         bool(op.rec.estimate) and op.rec.estimate[-1][2] > 0.5
 
@@ -82,6 +102,8 @@ def test_drop_tests_through_the_hardware_path(hardware_graph: tuple[Operator, An
     op, graph = hardware_graph
     traces = {label: run_drop(op, label, 'step', ctrl_mode, preset, 8.0)
               for label, ctrl_mode, preset in RUNS}
+    # The drive followed throughout: never stopped for a fault.
+    assert op.value('motor_drive: drive', 'faults') == '0', op.latest('motor_drive: drive')
     # Settling within the passive run's band (2 % of its event), as the main job reports it.
     band = drop_result(traces['passive'], 'step').metrics.band
     results = {label: drop_result(t, 'step', band_abs_deg=band) for label, t in traces.items()}
@@ -104,3 +126,117 @@ def test_drop_tests_through_the_hardware_path(hardware_graph: tuple[Operator, An
         assert active.max_travel_m > 0.0
         assert active.estimate_rms_error_rad < 2e-3
     graph.check_alive()
+
+
+Row = tuple[int, float, float]
+_WATCH: dict[int, tuple[list[Row], Any]] = {}
+
+
+def _watch(op: Operator) -> tuple[list[Row], Any]:
+    """The applied speed of every rig sample from now on (recorded once per operator) and a
+    client of motor_drive's ~/fault_reset."""
+    if id(op) not in _WATCH:
+        _WATCH[id(op)] = (op.record(JointState, 'sim/truth', _applied, check_finite=False),
+                          op.node.create_client(Trigger, 'motor_drive/fault_reset'))
+    return _WATCH[id(op)]
+
+
+def _applied(msg: JointState) -> Row:
+    """(stamp, the motor speed command the rig applied, receipt monotonic s) of a sim/truth
+    sample."""
+    names = list(msg.name)
+    return (int(msg.header.stamp.sec) * NS + int(msg.header.stamp.nanosec),
+            float(msg.effort[names.index('his_motor')]), time.monotonic())
+
+
+def _stopped_from(rows: list[Row], since_ns: int) -> tuple[int, float] | None:
+    """The stamp from which the applied speed is exactly zero for HOLD samples and when that
+    sample was heard (an upper bound of when it happened), or None."""
+    run = 0
+    for i, (t, u, _rx) in enumerate(rows):
+        if t < since_ns:
+            continue
+        run = run + 1 if u == 0.0 else 0
+        if run >= HOLD:
+            return rows[i - HOLD + 1][0], rows[i - HOLD + 1][2]
+    return None
+
+
+#: motor_drive's supervision timeouts in this graph (driver_params(lockstep=True), wall
+#: time; on the rig config/motor_drive.yaml has 0.5 s and 0.1 s).
+DRIVERS = driver_params('.', 1, lockstep=True)['motor_drive']
+HEARTBEAT_S = float(DRIVERS['canopen.heartbeat_timeout_s'])
+PDO_S = float(DRIVERS['canopen.pdo_timeout_s'])
+#: (the injected fault, what motor_drive says, how it is recovered, the bound on the time
+#: from the injection to the motor stopped: in rig time for the drive's own reaction (the
+#: next sample), in wall time for motor_drive's supervision, whose timeouts run on the
+#: steady clock, plus 1 s for polls and scheduling on a loaded machine)
+FAULTS = (
+    ('fault', 'EMCY', 'fault_reset', 0.05, None),
+    ('heartbeat_stop', 'heartbeat', 'reactivate', None, HEARTBEAT_S + 1.0),
+    ('pdo_stop', 'PDO', 'reactivate', None, PDO_S + 1.0),
+)
+
+
+@pytest.mark.parametrize('kind,says,recovery,rig_bound_s,wall_bound_s', FAULTS,
+                         ids=[f[0] for f in FAULTS])
+def test_drive_faults_stop_the_motor_and_recover(
+        hardware_graph: tuple[Operator, Any], kind: str, says: str, recovery: str,
+        rig_bound_s: float | None, wall_bound_s: float | None) -> None:
+    op, graph = hardware_graph
+    applied, fault_reset = _watch(op)
+    clock = RigClock(op, lambda: applied[-1][0] if applied else 0, 60.0)
+    op.set_params('lqr_controller', {'mode': 'passive', 'design.preset': 'moderate'})
+    op.trigger(op.reset)
+    clock.spin(1.0)
+    op.set_params('lqr_controller', {'mode': 'active'})
+    op.trigger(op.drop)
+    clock.until('the motor driven by the loop',
+                lambda: any(abs(r[1]) > 1.0 for r in applied[-10:]), 5.0)
+    t_lo, rx = clock.now_ns(), time.monotonic()
+    op.set_params('sim_rig', {'device_faults.drive': kind})
+    t_hi = clock.rig_time_after()
+    status = _error(clock, op, rx, says)
+    clock.spin(1.0)
+    stop = _stopped_from(applied, t_lo)
+    assert stop is not None, f'{kind}: the motor never stopped'
+    t_stop, rx_stop = stop
+    print(f'\n{kind}: motor_drive said {status!r}; the motor stopped '
+          f'{max(0, t_stop - t_hi) / NS:.3f}-{(t_stop - t_lo) / NS:.3f} s of rig time, '
+          f'at most {rx_stop - rx:.3f} s of wall time after the injection')
+    if rig_bound_s is not None:
+        assert (t_stop - t_hi) / NS < rig_bound_s
+    if wall_bound_s is not None:
+        assert rx_stop - rx < wall_bound_s
+    # Stays stopped while the fault lasts: nothing but zero applied since.
+    clock.spin(0.5)
+    assert all(r[1] == 0.0 for r in applied if r[0] >= t_stop)
+
+    # Recovery, as an operator does it.
+    op.set_params('sim_rig', {'device_faults.drive': 'none'})
+    if recovery == 'fault_reset':
+        op.wait('the fault_reset service', fault_reset.service_is_ready, 20.0)
+        op.trigger(fault_reset)
+    else:
+        assert op.lifecycle('motor_drive', 'deactivate')
+    op.trigger(op.reset)
+    op.wait('motor_drive to activate again', lambda: op.lifecycle('motor_drive', 'activate'),
+            30.0, progress=clock.heard_ns)
+    clock.until('the drive enabled again', lambda: op.value(
+        'motor_drive: drive', 'drive_state') == 'operation_enabled', 10.0)
+    op.trigger(op.drop)
+    t_back = clock.now_ns()
+    clock.until('the loop driving the motor again', lambda: any(
+        abs(r[1]) > 1.0 for r in applied[-10:] if r[0] > t_back), 5.0)
+    graph.check_alive()
+
+
+def _error(clock: RigClock, op: Operator, rx: float, says: str) -> str:
+    """The first ERROR of motor_drive heard after ``rx`` whose message holds ``says``."""
+    def found() -> str | None:
+        return next((d.message for d in op.diags_of('motor_drive: drive', rx)
+                     if d.level == ERROR and says.lower() in d.message.lower()), None)
+    clock.until(f'motor_drive to say ERROR {says!r}', lambda: found() is not None, 5.0)
+    message = found()
+    assert message is not None
+    return message

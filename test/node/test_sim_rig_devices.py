@@ -81,20 +81,26 @@ def test_the_drive_and_the_sensors_are_devices_not_topics(ros_context: Any, exec
         # ... and the drive's feedback (TPDOs, sent each sample) is the rig's motor state.
         until('feedback at 40 rad/s',
               lambda: abs(drive.poll(time.monotonic_ns()).velocity_rad_s - 40.0) < 0.5)
-        fb = drive.poll(time.monotonic_ns())
-        angle = truth_of(truth[-1], 'his_motor', 'position')
-        assert fb.problems == ()
-        assert abs(fb.position_rad - angle) < 40.0 * 0.05 + 2 * math.pi / 4096
+        assert drive.poll(time.monotonic_ns()).problems == ()
         drive.set_velocity(0.0, time.monotonic_ns())
         until('the motor stopped', lambda: abs(truth_of(truth[-1], 'his_motor',
-                                                        'velocity')) < 0.05)
+                                                        'velocity')) < 1e-6 and
+              abs(drive.poll(time.monotonic_ns()).velocity_rad_s) < 1e-3)
+        # At rest the drive's position is the rig's motor angle, to the encoder's count.
+        angle = truth_of(truth[-1], 'his_motor', 'position')
+        assert abs(angle) > 1.0                        # it did turn
+        until('the position fed back', lambda: abs(
+            drive.poll(time.monotonic_ns()).position_rad - angle) < 2 * math.pi / 4096)
 
-        # The LVDTs on the IIO ADC: volts = 100 V/m x the true displacement (+ 0.01 V noise).
+        # The LVDTs on the IIO ADC: volts = 100 V/m x the true displacement (+ 0.01 V noise),
+        # against the rig's last samples (the roll still rings after the piston moved).
         dev = rig.devices.params.device_dir
         for k, joint in ((LVDT_LEFT, 'lvdt_left'), (LVDT_RIGHT, 'lvdt_right')):
-            z = truth_of(truth[-1], joint, 'position')
             volts = IioReader(dev, k).read_volts()
-            assert abs(volts - 100.0 * z) < 0.06, (joint, volts, z)
+            n = len(truth)          # the sample read is at most one the probe has not heard
+            assert spin_until(executor, lambda: len(truth) > n + 1, 5.0)
+            recent = [100.0 * truth_of(m, joint, 'position') for m in truth[-40:]]
+            assert min(recent) - 0.06 < volts < max(recent) + 0.06, (joint, volts, recent)
         # The pressures: the precharge, 200 kPa at 1e5 Pa/V.
         assert IioReader(dev, PRESSURE_1).read_volts() == pytest.approx(2.0, abs=0.05)
         # The roll actuator: 1.5 V on its DAC is a 150 N*m moment, on the load cell too.
