@@ -28,12 +28,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from his_control.core.command_gate import CommandGate
+from his_control.core.command_gate import HeldCommand
 from his_control.core.controller import travel_limited
 from his_control.core.errors import ConfigError
 from his_control.core.params import Params, param
 from his_control.core.rig_description import RigDescription
-from his_control.core.units import NS
 
 #: Why the speed sent is what it is.
 REASONS = ('ok', 'timeout', 'estop', 'travel_limit', 'clamped', 'fault', 'not_enabled')
@@ -94,75 +93,21 @@ class Decision:
         return self.reason in STOP_REASONS
 
 
-class DriveGuard:
-    """Holds the command in force, the e-stop latch and the counts."""
+class DriveGuard(HeldCommand):
+    """The command in force, the e-stop latch and the counts (:class:`HeldCommand`), and the
+    drive's rules (see the module)."""
 
     def __init__(self, params: DriveGuardParams) -> None:
+        super().__init__(params.command_timeout_s, params.future_stamp_tolerance_s,
+                         params.max_speed_rad_s, REASONS)
         self.params = params
-        self.gate = CommandGate(params.command_timeout_s, params.future_stamp_tolerance_s)
-        self._received_steady_ns: int | None = None
-        self.estop_latched = False
-        self.estop_reason = ''
-        self.estop_input = False          # the e-stop input (topic) is asserted now
-        self.counts: dict[str, int] = {r: 0 for r in REASONS}   # decisions, by reason
-        self.clamps = 0                                          # commands above the limit
-        self.accepted = 0
 
     def set_params(self, params: DriveGuardParams) -> None:
         """New limits (a run-time change): the counts stay, the command in force is
         forgotten (the next fresh one moves the motor, under the new limits)."""
-        old = self.gate
         self.params = params
-        self.gate = CommandGate(params.command_timeout_s, params.future_stamp_tolerance_s)
-        self.gate.non_finite = old.non_finite
-        self.gate.gate.counts, self.gate.gate.accepted = old.gate.counts, old.gate.accepted
-        self._received_steady_ns = None
-
-    # --- commands -------------------------------------------------------------------------
-    def offer(self, speed_rad_s: float, stamp_ns: int, now_ns: int, steady_ns: int) -> None:
-        """A received command (rad/s, its stamp, the node clock and the steady clock at
-        receipt); SampleError, counted by the gate, when refused."""
-        self.gate.offer(speed_rad_s, stamp_ns, now_ns)
-        self._received_steady_ns = steady_ns
-        self.accepted += 1
-        if abs(speed_rad_s) > self.params.max_speed_rad_s:
-            self.clamps += 1
-
-    def clear_command(self) -> None:
-        """Forget the command in force: only a command received after this moves the motor
-        (an activation, an e-stop reset)."""
-        self.gate.clear()
-        self._received_steady_ns = None
-
-    def command_age_s(self, steady_ns: int) -> float | None:
-        """Seconds since the last accepted command was received (steady clock), or None."""
-        if self._received_steady_ns is None:
-            return None
-        return (steady_ns - self._received_steady_ns) / NS
-
-    # --- e-stop ---------------------------------------------------------------------------
-    def estop_asserted(self, asserted: bool, source: str) -> None:
-        """The e-stop input's state: asserted latches the e-stop (named by ``source``)."""
-        self.estop_input = asserted
-        if asserted:
-            self.latch_estop(source)
-
-    def latch_estop(self, source: str) -> None:
-        """Latch the e-stop (a request, or the input); the first reason is kept."""
-        if not self.estop_latched:
-            self.estop_latched = True
-            self.estop_reason = source
-
-    def reset_estop(self) -> tuple[bool, str]:
-        """Clear the latch unless the input is still asserted: (done, why). Forgets the
-        command in force: the motor moves again on the next fresh command only."""
-        if self.estop_input:
-            return False, 'e-stop input still asserted: release it first'
-        was = self.estop_latched
-        self.estop_latched = False
-        self.estop_reason = ''
-        self.clear_command()
-        return True, 'e-stop reset' if was else 'e-stop was not latched'
+        self.renew(params.command_timeout_s, params.future_stamp_tolerance_s,
+                   params.max_speed_rad_s)
 
     # --- the decision ---------------------------------------------------------------------
     def decide(self, now_ns: int, steady_ns: int, motor_rad: float | None, *,
@@ -172,10 +117,7 @@ class DriveGuard:
         and whether it is stopped for a fault. Counted by reason."""
         p = self.params
         piston = None if motor_rad is None else p.piston_m(motor_rad)
-        requested = self.gate.current(now_ns)
-        age = self.command_age_s(steady_ns)
-        fresh = self.gate.held_from_ns is not None and not self.gate.timed_out and \
-            age is not None and age <= p.command_timeout_s
+        requested, fresh = self.requested(now_ns, steady_ns)
         if fault:
             return self._count(Decision(0.0, 'fault', 0.0, piston))
         if not enabled:
@@ -184,7 +126,7 @@ class DriveGuard:
             return self._count(Decision(0.0, 'estop', 0.0, piston))
         if not fresh:
             return self._count(Decision(0.0, 'timeout', 0.0, piston))
-        speed = min(max(requested, -p.max_speed_rad_s), p.max_speed_rad_s)
+        speed = self.clamp(requested)
         clamped = speed != requested
         if piston is None:
             # No position: the travel rule cannot be applied, so nothing moves.
@@ -196,5 +138,5 @@ class DriveGuard:
         return self._count(Decision(speed, 'clamped' if clamped else 'ok', requested, piston))
 
     def _count(self, decision: Decision) -> Decision:
-        self.counts[decision.reason] += 1
+        self.count(decision.reason)
         return decision

@@ -23,11 +23,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from his_control.core.command_gate import CommandGate
+from his_control.core.command_gate import HeldCommand
 from his_control.core.errors import ConfigError
 from his_control.core.params import Params, nested, param
 from his_control.core.sample_checks import CheckLimits, LinearScale, check_range_readable
-from his_control.core.units import NS
 
 #: Why the moment written is what it is.
 REASONS = ('ok', 'clamped', 'timeout', 'estop', 'inactive')
@@ -162,84 +161,31 @@ class MomentDecision:
         return self.reason in ('timeout', 'estop', 'inactive')
 
 
-class MomentGuard:
-    """Holds the moment command in force, the e-stop latch and the counts."""
+class MomentGuard(HeldCommand):
+    """The moment command in force, the e-stop latch and the counts (:class:`HeldCommand`,
+    as the motor drive's guard), and the actuator's rules."""
 
     def __init__(self, params: RollActuatorParams) -> None:
+        super().__init__(params.command_timeout_s, params.future_stamp_tolerance_s,
+                         params.max_moment_nm, REASONS)
         self.params = params
-        self.gate = CommandGate(params.command_timeout_s, params.future_stamp_tolerance_s)
-        self._received_steady_ns: int | None = None
-        self.estop_latched = False
-        self.estop_reason = ''
-        self.estop_input = False
-        self.counts: dict[str, int] = {r: 0 for r in REASONS}
-        self.clamps = 0
-        self.accepted = 0
 
     def set_params(self, params: RollActuatorParams) -> None:
         """New limits at run time: the counts stay, the command in force is forgotten."""
-        old = self.gate
         self.params = params
-        self.gate = CommandGate(params.command_timeout_s, params.future_stamp_tolerance_s)
-        self.gate.non_finite = old.non_finite
-        self.gate.gate.counts, self.gate.gate.accepted = old.gate.counts, old.gate.accepted
-        self._received_steady_ns = None
-
-    def offer(self, moment_nm: float, stamp_ns: int, now_ns: int, steady_ns: int) -> None:
-        """A received command (N*m, its stamp, the node clock and the steady clock at
-        receipt); SampleError, counted by the gate, when refused."""
-        self.gate.offer(moment_nm, stamp_ns, now_ns)
-        self._received_steady_ns = steady_ns
-        self.accepted += 1
-        if abs(moment_nm) > self.params.max_moment_nm:
-            self.clamps += 1
-
-    def clear_command(self) -> None:
-        """Forget the command in force: only a later one moves the actuator."""
-        self.gate.clear()
-        self._received_steady_ns = None
-
-    def command_age_s(self, steady_ns: int) -> float | None:
-        if self._received_steady_ns is None:
-            return None
-        return (steady_ns - self._received_steady_ns) / NS
-
-    def estop_asserted(self, asserted: bool, source: str) -> None:
-        """The e-stop topic's state: asserted latches the e-stop."""
-        self.estop_input = asserted
-        if asserted:
-            self.latch_estop(source)
-
-    def latch_estop(self, source: str) -> None:
-        if not self.estop_latched:
-            self.estop_latched = True
-            self.estop_reason = source
-
-    def reset_estop(self) -> tuple[bool, str]:
-        """Clear the latch unless the topic still asserts it: (done, why); the command in
-        force is forgotten (the actuator moves again on a fresh command only)."""
-        if self.estop_input:
-            return False, 'e-stop input still asserted: release it first'
-        was = self.estop_latched
-        self.estop_latched = False
-        self.estop_reason = ''
-        self.clear_command()
-        return True, 'e-stop reset' if was else 'e-stop was not latched'
+        self.renew(params.command_timeout_s, params.future_stamp_tolerance_s,
+                   params.max_moment_nm)
 
     def decide(self, now_ns: int, steady_ns: int, active: bool) -> MomentDecision:
         """The moment to write at ``now_ns`` (node clock) / ``steady_ns``; counted."""
-        p = self.params
-        requested = self.gate.current(now_ns)
-        age = self.command_age_s(steady_ns)
-        fresh = self.gate.held_from_ns is not None and not self.gate.timed_out and \
-            age is not None and age <= p.command_timeout_s
+        requested, fresh = self.requested(now_ns, steady_ns)
         if not active:
             return self._count(MomentDecision(0.0, 'inactive', 0.0))
         if self.estop_latched:
             return self._count(MomentDecision(0.0, 'estop', 0.0))
         if not fresh:
             return self._count(MomentDecision(0.0, 'timeout', 0.0))
-        moment = min(max(requested, -p.max_moment_nm), p.max_moment_nm)
+        moment = self.clamp(requested)
         return self._count(MomentDecision(moment, 'clamped' if moment != requested else 'ok',
                                           requested))
 
@@ -248,7 +194,7 @@ class MomentGuard:
         return self.params.scale().to_v(moment_nm)
 
     def _count(self, decision: MomentDecision) -> MomentDecision:
-        self.counts[decision.reason] += 1
+        self.count(decision.reason)
         return decision
 
 
