@@ -134,3 +134,49 @@ class ManagedNode(LifecycleNode):
                                     'TransitionCallbackReturn')
             return TransitionCallbackReturn.ERROR
         return result
+
+
+class OutputNode(ManagedNode):
+    """A managed node that drives an output (the motor drive, the roll actuator): whatever
+    ends its work (cleanup, error, shutdown, Ctrl-C or SIGTERM through :meth:`stop`, the
+    node destroyed) brings the output to rest and releases its device, once.
+
+    A subclass implements :meth:`_release` (halt, then close) and calls
+    :meth:`_armed` when a configure has opened the device again.
+    """
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        self._stopped_for_good = False
+        super().__init__(node_name, **kwargs)
+
+    def _release(self) -> None:
+        """Bring the output to rest and close the device; safe when nothing is open."""
+        raise NotImplementedError
+
+    def _armed(self) -> None:
+        """A configure opened the device: a later :meth:`stop` releases it again."""
+        self._stopped_for_good = False
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.stop()
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def stop(self) -> None:
+        """Bring the output to rest and release the device (Ctrl-C, SIGTERM, shutdown);
+        safe twice."""
+        if self._stopped_for_good:
+            return
+        self._stopped_for_good = True
+        self._release()
+
+    def destroy_node(self) -> None:
+        self.stop()
+        super().destroy_node()

@@ -53,7 +53,7 @@ from his_control.core.params import Params, nested, param, to_flat
 from his_control.io.analog_drive import AnalogDrive, AnalogDriveConfig
 from his_control.io.canopen_drive import CanopenDrive, CanopenDriveConfig
 from his_control.io.drive import ENABLED_STATES, DriveFeedback, DriveIdentity, MotorDrive
-from his_control.ros.lifecycle import ManagedNode
+from his_control.ros.lifecycle import OutputNode
 from his_control.ros.msgs import (STATE_QOS, STREAM_QOS, RefusalLog, diag_status, joint_state,
                                   joint_velocity, ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding
@@ -174,7 +174,7 @@ def make_drive(p: MotorDriveParams) -> MotorDrive:
     return AnalogDrive(config)
 
 
-class MotorDriveNode(ManagedNode):
+class MotorDriveNode(OutputNode):
     """Converts messages, asks the :class:`DriveGuard`, drives the backend."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -194,7 +194,6 @@ class MotorDriveNode(ManagedNode):
         self.sent_rad_s = 0.0
         self._sent_ns = 0
         self._published_ns: int | None = None
-        self._stopped_for_good = False
         self._refusals = RefusalLog(self.get_logger())
         self._tick: Timer | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -239,7 +238,7 @@ class MotorDriveNode(ManagedNode):
         self.drive = drive
         self.problem = ''
         self.fault = ''
-        self._stopped_for_good = False
+        self._armed()
         self._tick = self.create_timer(1.0 / p.control_rate_hz, self._on_tick,
                                        clock=self._steady)
         self.get_logger().info(f'configured: {self.identity.description}')
@@ -281,29 +280,6 @@ class MotorDriveNode(ManagedNode):
         if self.drive is not None:
             self._halt(self.drive)
         return super().on_deactivate(state)
-
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.stop()
-        return super().on_shutdown(state)
-
-    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return TransitionCallbackReturn.SUCCESS
-
-    def stop(self) -> None:
-        """Quick stop, disable and close the drive (Ctrl-C, SIGTERM, shutdown); safe twice."""
-        if self._stopped_for_good:
-            return
-        self._stopped_for_good = True
-        self._release()
-
-    def destroy_node(self) -> None:
-        self.stop()
-        super().destroy_node()
 
     def _release(self) -> None:
         if self._tick is not None:

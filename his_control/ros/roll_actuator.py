@@ -48,7 +48,7 @@ from his_control.core.sample_checks import (RateMeter, SampleChecker, sensor_val
                                             summary_level)
 from his_control.io.iio import IioReader
 from his_control.io.iio_out import EnableLine, IioDacWriter
-from his_control.ros.lifecycle import ManagedNode
+from his_control.ros.lifecycle import OutputNode
 from his_control.ros.msgs import (STATE_QOS, STREAM_QOS, RefusalLog, diag_status, joint_state,
                                   ns_to_stamp, stamp_to_ns, torque_x)
 from his_control.ros.params import ParamBinding
@@ -63,7 +63,7 @@ _START_ONLY = ('autostart', 'control_rate_hz', 'dac.', 'enable.', 'load_cell.ena
                'load_cell.device_dir', 'load_cell.channel', 'load_cell.sample_rate_hz')
 
 
-class RollActuatorNode(ManagedNode):
+class RollActuatorNode(OutputNode):
     """Converts messages, asks the :class:`MomentGuard`, writes the DAC, reads the cell."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -85,7 +85,6 @@ class RollActuatorNode(ManagedNode):
         self.written_nm = 0.0        # the moment the DAC holds (as written)
         self.written_v: float | None = None
         self.writes = 0
-        self._stopped_for_good = False
         self._timers: list[Timer] = []
         self._refusals = RefusalLog(self.get_logger())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -120,7 +119,7 @@ class RollActuatorNode(ManagedNode):
             return TransitionCallbackReturn.FAILURE
         self.problem = ''
         self.fault = ''
-        self._stopped_for_good = False
+        self._armed()
         self._timers.append(self.create_timer(1.0 / p.control_rate_hz, self._command,
                                               clock=self._steady))
         if self.load_cell is not None:
@@ -179,29 +178,6 @@ class RollActuatorNode(ManagedNode):
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._halt()
         return super().on_deactivate(state)
-
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.stop()
-        return super().on_shutdown(state)
-
-    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return TransitionCallbackReturn.SUCCESS
-
-    def stop(self) -> None:
-        """Ramp to zero, enable off, release (Ctrl-C, SIGTERM, shutdown); safe twice."""
-        if self._stopped_for_good:
-            return
-        self._stopped_for_good = True
-        self._release()
-
-    def destroy_node(self) -> None:
-        self.stop()
-        super().destroy_node()
 
     def _halt(self) -> None:
         """Ramp (or step) to zero moment, then the enable off; each tried, failures logged."""
