@@ -18,7 +18,13 @@ Variants:
 - ``before``: the suite as of ``--before`` (a git commit, run from a temporary worktree);
 - ``after-single``: the current suite on the single-threaded executor;
 - ``after``: the current suite, default configuration (separate processes);
-- ``composed``: the current suite's loop in one process (``control_loop``), one executor.
+- ``composed``: the current suite's loop in one process (``control_loop``), one executor;
+- ``hardware``: the loop through the hardware drivers on simulated devices: ``sim_rig`` in
+  devices mode (an IIO folder, a simulated CiA 402 drive on a CAN hub on 127.0.0.1), the
+  LVDT drivers on the IIO backend (the sample's stamp is their read), ``motor_drive`` on
+  the CAN bus with the rig PC's settings. Besides the latency to the probe it gives the
+  latency to the drive: a sniffer on the CAN hub (a third socketcand client, like
+  ``candump``) stamps each RPDO, matched to its command by the target velocity it carries.
 
     .venv/bin/python bench/bench_loop.py --quick                # 200 Hz, 3 s, a few variants
     .venv/bin/python bench/bench_loop.py                        # 200/500/1000 Hz, 60 s each
@@ -45,7 +51,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, TimeReference
 
 from his_control.orchestration.description import LOOP as SUITE
-from his_control.orchestration.description import NODES
+from his_control.orchestration.description import (HARDWARE_LOOP, NODES, driver_params,
+                                                   free_tcp_port, rig_devices)
 from his_control.orchestration.graph import Graph, NodeProcess, free_domain_id
 from his_control.ros.msgs import stamp_to_ns
 from his_control.ros.runner import make_executor
@@ -57,7 +64,14 @@ ROOT = Path(__file__).resolve().parent.parent
 PINGPONG = Path(__file__).resolve().parent / 'pingpong.py'
 #: The commit before the loop work (the trace topic and executor parameter, old hot paths).
 BEFORE_REF = 'd33336d3f5615d19cb1999f2576ef44c4be1d1e7'
-VARIANTS = ('baseline', 'baseline-events', 'before', 'after-single', 'after', 'composed')
+VARIANTS = ('baseline', 'baseline-events', 'before', 'after-single', 'after', 'composed',
+            'hardware')
+#: The simulated drive (node 1): its RPDO1 COB-ID and velocity units (counts/s at 4096
+#: counts per revolution: config/motor_drive.yaml, config/sim_rig.yaml devices).
+RPDO1 = 0x201
+UNITS_PER_RAD_S = 4096.0 / (2.0 * np.pi)
+#: The CAN hub port of each hardware graph (its rig chose it).
+_CAN_PORT: dict[int, int] = {}
 PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                        reliability=ReliabilityPolicy.RELIABLE)
 
@@ -69,9 +83,23 @@ class Probe:
     rx: list[tuple[int, int]] = field(default_factory=list)        # (cmd stamp, rx ns)
     source: list[tuple[int, int]] = field(default_factory=list)    # (cmd stamp, sample ns)
     rig: dict[str, str] = field(default_factory=dict)
+    value: dict[int, float] = field(default_factory=dict)          # cmd stamp -> rad/s
+    rpdo: list[tuple[int, int]] = field(default_factory=list)      # (bus ns, target units)
+    sniffing: bool = False
 
     def on_cmd(self, msg: JointState) -> None:
-        self.rx.append((stamp_to_ns(msg.header.stamp), time.time_ns()))
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.rx.append((stamp, time.time_ns()))
+        if msg.velocity:
+            self.value[stamp] = float(msg.velocity[0])
+
+    def on_frame(self, frame: object) -> None:
+        """A CAN frame heard on the hub: an RPDO1 (controlword, target velocity) of the
+        drive, stamped at receipt (the sniffer's reading thread)."""
+        data = bytes(getattr(frame, 'data', b''))
+        if getattr(frame, 'arbitration_id', 0) == RPDO1 and len(data) >= 6:
+            self.rpdo.append((time.time_ns(), int.from_bytes(data[2:6], 'little',
+                                                             signed=True)))
 
     def on_source(self, msg: TimeReference) -> None:
         self.source.append((stamp_to_ns(msg.header.stamp), stamp_to_ns(msg.time_ref)))
@@ -133,6 +161,8 @@ def start_variant(variant: str, rate: float, graph: Graph, work: Path,
     if variant == 'composed':
         proc = graph.start('control_loop', params_files=[params])
         return {'control_loop': proc.popen.pid}
+    if variant == 'hardware':
+        return start_hardware(rate, graph, work, params)
     pids = {}
     for name in SUITE:
         exe, cfg = NODES[name].executable, str(NODES[name].config)
@@ -140,6 +170,40 @@ def start_variant(variant: str, rate: float, graph: Graph, work: Path,
                            params_files=[_config(variant, work, before_ref, cfg), params])
         pids[name] = proc.popen.pid
     return pids
+
+
+def start_hardware(rate: float, graph: Graph, work: Path, params: Path) -> dict[str, int]:
+    """The hardware variant's processes: the rig in devices mode first (its IIO folder and
+    CAN hub must be there when the drivers open them), then the drivers and the loop."""
+    port = free_tcp_port()
+    iio = work / f'iio_{int(rate)}'
+    pids = {}
+    rig = NODES['sim_rig']
+    proc = graph.start(rig.executable, params_files=[str(rig.config_file()), params],
+                       params=rig_devices(iio, port))
+    pids['sim_rig'] = proc.popen.pid
+    _CAN_PORT[id(graph)] = port
+    deadline = time.monotonic() + 60.0
+    while not ((iio / 'iio:device0' / 'in_voltage1_raw').exists() and _listening(port)):
+        if time.monotonic() > deadline:
+            raise RuntimeError('sim_rig did not bring up its devices')
+        _check(graph)
+        time.sleep(0.1)
+    drivers = driver_params(iio / 'iio:device0', port)
+    for name in HARDWARE_LOOP[1:]:
+        spec = NODES[name]
+        proc = graph.start(spec.executable, name=name if spec.executable != name else None,
+                           params_files=[str(spec.config_file()), params],
+                           params={**spec.params, **drivers.get(name, {})})
+        pids[name] = proc.popen.pid
+    return pids
+
+
+def _listening(port: int) -> bool:
+    import socket
+    with socket.socket() as sock:
+        sock.settimeout(0.5)
+        return sock.connect_ex(('127.0.0.1', port)) == 0
 
 
 def _config(variant: str, work: Path, before_ref: str, name: str) -> Path:
@@ -166,9 +230,13 @@ def measure(variant: str, rate: float, seconds: float, work: Path,
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+    sniffer = None
     try:
         with Graph(domain, work / f'logs_{variant}_{int(rate)}') as graph:
             pids = start_variant(variant, rate, graph, work, before_ref)
+            if variant == 'hardware':
+                sniffer = _sniff(_CAN_PORT[id(graph)], probe)
+                probe.sniffing = True
             deadline = time.monotonic() + 60.0
             while len(probe.source) < rate * 2:       # two seconds of traced commands
                 if time.monotonic() > deadline:
@@ -186,11 +254,25 @@ def measure(variant: str, rate: float, seconds: float, work: Path,
             overruns = int(probe.rig.get('overruns', 0)) - overruns0
             spin_for(0.5)                              # the last commands arrive
     finally:
+        if sniffer is not None:
+            notifier, bus = sniffer
+            notifier.stop()
+            bus.shutdown()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
     return figures(probe, t0, t1, rate, {k: (cpu1[k] - cpu0[k]) / (seconds) for k in pids},
                    overruns)
+
+
+def _sniff(port: int, probe: Probe) -> tuple[object, object]:
+    """A socketcand client on the hub that hands every frame to the probe."""
+    import can
+
+    from his_control.io.canopen_drive import quiet_socketcand_client
+    quiet_socketcand_client()
+    bus = can.Bus(interface='socketcand', host='127.0.0.1', port=port, channel='can0')
+    return can.Notifier(bus, [probe.on_frame], timeout=0.05), bus
 
 
 def _check(graph: Graph) -> None:
@@ -213,6 +295,7 @@ def figures(probe: Probe, t0: int, t1: int, rate: float, cpu: dict[str, float],
         if cmd_ns in rx:
             delivered.append(rx[cmd_ns] - sample_ns)
     expected = int(round((t1 - t0) / 1e9 * rate))
+    drive = _at_drive(probe, t0, t1)
     d = np.array(delivered, dtype=float) / 1e3
     i = np.array(issued, dtype=float) / 1e3
     if d.size == 0:
@@ -222,7 +305,40 @@ def figures(probe: Probe, t0: int, t1: int, rate: float, cpu: dict[str, float],
             'late': int(np.sum(d > 1e6 / rate)), 'overruns': overruns,
             'median_us': float(np.median(d)), 'p99_us': float(np.percentile(d, 99)),
             'max_us': float(np.max(d)), 'issue_median_us': float(np.median(i)),
-            'cpu': {k: 100.0 * v for k, v in cpu.items()}}
+            'drive': drive, 'cpu': {k: 100.0 * v for k, v in cpu.items()}}
+
+
+def _at_drive(probe: Probe, t0: int, t1: int) -> dict[str, float] | None:
+    """Sample stamp -> the RPDO carrying its command on the bus (µs: median, p99, max, and
+    the share of commands found), or None without a sniffer. A command is matched to the
+    first RPDO after its issue (within 50 ms) whose target is its speed in drive units;
+    commands of speed 0 are left out (their frames cannot be told from a stop's)."""
+    if not probe.rpdo:
+        return None if probe.sniffing is False else {'found': 0.0, 'frames': 0.0}
+    frames = sorted(probe.rpdo)
+    times = np.array([f[0] for f in frames], dtype=np.int64)
+    latency, tried = [], 0
+    seen: set[int] = set()
+    for cmd_ns, sample_ns in probe.source:
+        value = probe.value.get(cmd_ns)
+        if not t0 <= sample_ns < t1 or sample_ns in seen or value is None:
+            continue
+        seen.add(sample_ns)
+        target = int(round(value * UNITS_PER_RAD_S))
+        if target == 0:
+            continue
+        tried += 1
+        i = int(np.searchsorted(times, cmd_ns))
+        while i < len(frames) and frames[i][0] - cmd_ns < 50_000_000:
+            if frames[i][1] == target:
+                latency.append(frames[i][0] - sample_ns)
+                break
+            i += 1
+    if not latency:
+        return {'found': 0.0, 'frames': float(len(frames)), 'tried': float(tried)}
+    a = np.array(latency, dtype=float) / 1e3
+    return {'median_us': float(np.median(a)), 'p99_us': float(np.percentile(a, 99)),
+            'max_us': float(np.max(a)), 'found': len(latency) / max(1, tried)}
 
 
 def main() -> None:
@@ -249,6 +365,7 @@ def main() -> None:
     print('| rate Hz | variant | commands | missed | late | median µs | p99 µs | max µs | '
           'at issue µs | x baseline | CPU % per process |')
     print('|---|---|---|---|---|---|---|---|---|---|---|')
+    at_drive = []
     with tempfile.TemporaryDirectory(prefix='bench_loop_') as tmp:
         work = Path(tmp)
         try:
@@ -265,6 +382,17 @@ def main() -> None:
                           f'{f["p99_us"]:.0f} | {f["max_us"]:.0f} | '
                           f'{f["issue_median_us"]:.0f} | {ratio} | {cpu} '
                           f'(sum {sum(f["cpu"].values()):.0f}) |', flush=True)
+                    if f['drive'] is not None:
+                        at_drive.append((rate, f['drive']))
+            for rate, dr in at_drive:
+                if 'median_us' in dr:
+                    print(f'\nhardware, {rate:g} Hz: sample stamp -> its RPDO on the CAN bus: '
+                          f'median {dr["median_us"]:.0f} µs, p99 {dr["p99_us"]:.0f} µs, max '
+                          f'{dr["max_us"]:.0f} µs ({100 * dr["found"]:.0f} % of the non-zero '
+                          'commands matched to a frame)', flush=True)
+                else:
+                    print(f'\nhardware, {rate:g} Hz: no RPDO matched a command ({dr})',
+                          flush=True)
         finally:
             subprocess.run(['git', '-C', str(ROOT), 'worktree', 'prune'], capture_output=True)
 

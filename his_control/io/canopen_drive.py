@@ -68,6 +68,14 @@ from his_control.resources import config_path
 
 _LOG = logging.getLogger(__name__)
 
+
+def quiet_socketcand_client() -> None:
+    """python-can's socketcand client logs a WARNING for every TCP read that ends inside a
+    frame ('Got incomplete message'): a normal event on a stream, not a fault; only its
+    errors are kept."""
+    logging.getLogger('can.interfaces.socketcand.socketcand').setLevel(logging.ERROR)
+
+
 _INT32 = (-2 ** 31, 2 ** 31 - 1)
 #: Objects the backend cannot work without.
 REQUIRED_OBJECTS = (cia402.IDENTITY, cia402.PRODUCER_HEARTBEAT, cia402.CONTROLWORD,
@@ -518,6 +526,7 @@ class CanopenDrive:
                 raise DriveError(f'CAN bus {cfg.bus_description()}: no socketcand server '
                                  f'answers ({exc})') from exc
             kwargs.update(host=cfg.host, port=cfg.port)
+            quiet_socketcand_client()
         try:
             network.connect(**kwargs)
         except Exception as exc:

@@ -5,7 +5,8 @@ Run once per sensor: ``lvdt_driver --ros-args -r __node:=lvdt_left -p side:=left
 
 - ``topic``: subscribes ``lvdt/<side>/raw`` (geometry_msgs/Vector3Stamped, ``vector.x`` in V,
   sample time = header stamp; an unstamped message gets its receipt time);
-- ``iio``: polls a Linux IIO ADC channel at ``sample_rate_hz``, stamped with the node clock;
+- ``iio``: polls a Linux IIO ADC channel on the node clock's grid of ``sample_rate_hz``
+  periods, each reading stamped with its grid instant;
 - ``serial``: reads text lines from a DAQ (non-blocking, in a timer), stamped at receipt.
 
 Publishes ``lvdt/<side>/displacement`` (geometry_msgs/PointStamped, ``point.z`` in m, frame
@@ -37,7 +38,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from his_control.core.units import NS
+from his_control.core.units import NS, grid_instant, next_grid_instant
 from his_control.core.errors import ConfigError, MessageError, SampleError
 from his_control.core.lvdt.checks import LvdtChecker
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
@@ -89,7 +90,15 @@ class LvdtDriverNode(Node):
         elif p.backend == 'iio':
             self.iio = IioReader(p.iio.device_dir, p.iio.channel)
             self.source = f'iio {self.iio.source}'
-            self.create_timer(1.0 / p.sample_rate_hz, partial(self._on_iio, self.iio))
+            # Sampled on the clock's grid of periods and stamped with the grid instant, as a
+            # clocked acquisition is: the two LVDT drivers then stamp the same instants (their
+            # reads fall within scheduling jitter of it) and the estimator pairs them; free
+            # running timers would each keep the phase of their start.
+            self._period_ns = int(round(NS / p.sample_rate_hz))
+            self._last_instant = 0
+            self._late_reads = 0
+            delay_ns = next_grid_instant(self._now_ns(), self._period_ns) - self._now_ns()
+            self._starter = self.create_timer(delay_ns / NS, self._start_iio)
         else:
             self.serial = SerialPortReader(p.serial.port, p.serial.baud_rate,
                                            p.serial.line_format,
@@ -138,15 +147,28 @@ class LvdtDriverNode(Node):
             return
         self._take(volts, stamp, rx)
 
+    def _start_iio(self) -> None:
+        """At a grid instant: the periodic reads start from here, then this first read."""
+        self.destroy_timer(self._starter)
+        assert self.iio is not None
+        self.create_timer(self._period_ns / NS, partial(self._on_iio, self.iio))
+        self._on_iio(self.iio)
+
     def _on_iio(self, reader: IioReader) -> None:
         now = self._now_ns()
+        instant = grid_instant(now, self._period_ns)
+        if instant <= self._last_instant:
+            # Late by more than half a period: its instant was read already (counted).
+            self._late_reads += 1
+            return
         try:
             volts = reader.read_volts()
         except SampleError as exc:
             # No reading: if it persists the dropout check reports it.
             self.get_logger().warning(str(exc), throttle_duration_sec=1.0)
             return
-        self._take(volts, now, now)
+        self._last_instant = instant
+        self._take(volts, instant, now)
 
     def _on_serial(self, reader: SerialPortReader) -> None:
         now = self._now_ns()
@@ -231,6 +253,7 @@ class LvdtDriverNode(Node):
             values['malformed_messages'] = self._refusals.malformed
         if self.iio is not None:
             values['iio_read_errors'] = self.iio.read_errors
+            values['iio_late_reads'] = self._late_reads
         if self.serial is not None:
             values['serial_lines'] = self.serial.parser.lines
             values['serial_garbage_lines'] = self.serial.parser.garbage

@@ -100,6 +100,8 @@ class RigDevices:
         if params.start_hub:
             self.hub = CanHub(port=params.can_port, host=params.can_host).start()
             self.port = self.hub.port
+        from his_control.io.canopen_drive import quiet_socketcand_client
+        quiet_socketcand_client()
         try:
             bus = can.Bus(interface='socketcand', host=params.can_host, port=self.port,
                           channel=params.can_channel)
