@@ -108,6 +108,13 @@ COMMAND_STATUSES = ('active', 'passive', 'invalid', 'stale', 'no_actuator')
 PASSIVE_PEAK_DEG = load_node_yaml(config_path('sim_rig.yaml'), 'sim_rig')['drop.target_peak_deg']
 #: --sim-time: wall seconds the lock-stepped rig waits for a command before it steps on
 LOCKSTEP_TIMEOUT_S = 2.0
+#: Sim time: the loop's processes run at this lower CPU priority than the recorder. The rig
+#: is in lock step with the controller, the recorder is not: on a saturated machine (the
+#: loop and the recorder want about 1.7 of the 2 cores) a recorder starved for a second
+#: lost messages (a fresh-clone suite run: 38 sequence gaps, 34 of them on the best-effort
+#: raw LVDT topics). Ahead in the queue, it keeps up and the loop, which lock step keeps
+#: correct at any pace, slows instead. Real time measures the default priorities.
+LOOP_NICE = 5
 
 
 @dataclass(frozen=True)
@@ -695,7 +702,8 @@ def node_params(sim_time: bool) -> dict[str, object]:
 def start_loop(graph: Any, bag: Path, sim_time: bool = False) -> dict[str, Any]:
     """The loop's five nodes and (real time) the recorder, as separate processes.
 
-    In sim time the recorder is started later (:func:`start_recorder`), once the loop runs:
+    In sim time the loop runs at :data:`LOOP_NICE`, and the recorder is started later
+    (:func:`start_recorder`), once the loop runs:
     before the first ``/clock`` it has no time to log a message with and drops it
     (``dropped_before_clock``), and until its commands come the lock-stepped rig steps (and
     publishes ``/clock``) only once every ``lockstep_timeout_s``.
@@ -703,7 +711,8 @@ def start_loop(graph: Any, bag: Path, sim_time: bool = False) -> dict[str, Any]:
     from his_control.orchestration import description
     procs = description.start_loop(
         graph, common=node_params(sim_time), rig=rig_params(sim_time), params={
-            'lqr_controller': {'autostart': True, 'mode': 'active', 'design.preset': 'moderate'}})
+            'lqr_controller': {'autostart': True, 'mode': 'active', 'design.preset': 'moderate'}},
+        nice=LOOP_NICE if sim_time else 0)
     if not sim_time:
         procs['mcap_recorder'] = start_recorder(graph, bag, sim_time)
     return procs

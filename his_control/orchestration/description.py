@@ -123,31 +123,32 @@ class _Graph(Protocol):
               params_files: Sequence[str | Path] = (),
               params: Mapping[str, object] | None = None,
               remaps: Mapping[str, str] | None = None,
-              namespace: str | None = None) -> Any: ...
+              namespace: str | None = None, nice: int = 0) -> Any: ...
 
 
 def start_node(graph: _Graph, name: str, params: Mapping[str, object] | None = None,
                params_files: Sequence[str | Path] = (),
-               remaps: Mapping[str, str] | None = None) -> Any:
+               remaps: Mapping[str, str] | None = None, nice: int = 0) -> Any:
     """Start the node ``name`` of :data:`NODES` on ``graph``: its config file, then
-    ``params_files``, its fixed parameters, then ``params``; the graph's process handle."""
+    ``params_files``, its fixed parameters, then ``params`` (``nice``: a lower CPU
+    priority); the graph's process handle."""
     spec = NODES[name]
     own = spec.config_file()
     return graph.start(spec.executable, name=None if spec.name == spec.executable else spec.name,
                        params_files=[*([own] if own is not None else []), *params_files],
-                       params={**spec.params, **(params or {})}, remaps=remaps)
+                       params={**spec.params, **(params or {})}, remaps=remaps, nice=nice)
 
 
 def start_loop(graph: _Graph, common: Mapping[str, object] | None = None,
                rig: Mapping[str, object] | None = None,
                params: Mapping[str, Mapping[str, object]] | None = None,
                names: Sequence[str] = LOOP,
-               params_files: Sequence[str | Path] = ()) -> dict[str, Any]:
+               params_files: Sequence[str | Path] = (), nice: int = 0) -> dict[str, Any]:
     """Start ``names`` (default the whole loop) in order; {name: process handle}.
 
     ``common`` goes to every node but ``sim_rig`` (e.g. :data:`SIM_TIME`), ``rig`` to
     ``sim_rig`` only (e.g. :func:`lockstep_rig`), ``params[name]`` to that node last;
-    ``params_files`` (node-keyed YAML) after each node's own file.
+    ``params_files`` (node-keyed YAML) after each node's own file; ``nice`` to every one.
     """
     unknown = [n for n in names if n not in NODES]
     if unknown:
@@ -157,5 +158,5 @@ def start_loop(graph: _Graph, common: Mapping[str, object] | None = None,
         base = rig if name == 'sim_rig' else common
         procs[name] = start_node(graph, name, params={**(base or {}),
                                                       **((params or {}).get(name) or {})},
-                                 params_files=params_files)
+                                 params_files=params_files, nice=nice)
     return procs

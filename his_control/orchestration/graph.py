@@ -74,9 +74,12 @@ class Graph:
               params_files: Sequence[str | os.PathLike[str]] = (),
               params: Mapping[str, object] | None = None,
               remaps: Mapping[str, str] | None = None,
-              namespace: str | None = None) -> NodeProcess:
-        """Start ``exe`` with ``--ros-args``; ``name`` renames the node (``-r __node:=``)."""
+              namespace: str | None = None, nice: int = 0) -> NodeProcess:
+        """Start ``exe`` with ``--ros-args``; ``name`` renames the node (``-r __node:=``);
+        ``nice`` > 0 runs it at that lower CPU priority (``nice -n``; the same pid)."""
         cmd = [executable(exe), '--ros-args']
+        if nice:
+            cmd = ['nice', '-n', str(int(nice)), *cmd]
         node_name = name or exe
         if name:
             cmd += ['-r', f'__node:={name}']

@@ -425,7 +425,7 @@ def bag_all_finite(bag: Bag, topic: str) -> int:
 
 
 def _joint(name: str, attr: str) -> Callable[[Any], float]:
-    return lambda m: float(getattr(m, attr)[list(m.name).index(name)])
+    return lambda m: float(joint_field(m, name, attr))
 
 
 ERROR = 2

@@ -22,9 +22,10 @@ class FakeGraph:
               params_files: Sequence[str | Path] = (),
               params: Mapping[str, object] | None = None,
               remaps: Mapping[str, str] | None = None,
-              namespace: str | None = None) -> str:
+              namespace: str | None = None, nice: int = 0) -> str:
         self.started.append({'exe': exe, 'name': name, 'files': [Path(p) for p in params_files],
-                             'params': dict(params or {}), 'remaps': remaps})
+                             'params': dict(params or {}), 'remaps': remaps,
+                             **({'nice': nice} if nice else {})})
         return name or exe
 
 
@@ -67,3 +68,9 @@ def test_a_node_without_config_and_an_unknown_node() -> None:
     with pytest.raises(KeyError, match='not a node of the graph: nope'):
         start_loop(graph, names=('sim_rig', 'nope'))
     assert len(graph.started) == 1           # nothing started before the refusal
+
+
+def test_a_lower_priority_reaches_every_node_of_the_loop() -> None:
+    graph = FakeGraph()
+    start_loop(graph, nice=5)
+    assert [s.get('nice') for s in graph.started] == [5] * len(LOOP)
