@@ -8,6 +8,8 @@ States are 'disabled', 'enabled' and 'fault' (latched until :meth:`AnalogDrive.f
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import math
 from dataclasses import dataclass
 
@@ -291,6 +293,9 @@ class AnalogDrive:
         return DriveFeedback(stamp_ns=self._good_ns, position_rad=self._position,
                              velocity_rad_s=self._speed, state=self.state,
                              problems=tuple(problems))
+
+    def set_listener(self, listener: Callable[[], None] | None) -> None:
+        """An analog drive is only polled: the listener is never called."""
 
     def close(self) -> None:
         """Command zero and drive the enable low, best effort (never raises); safe twice."""

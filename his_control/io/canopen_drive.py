@@ -52,7 +52,7 @@ import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import canopen
 from canopen.emcy import EmcyError
@@ -294,6 +294,7 @@ class CanopenDrive:
         self._identity: DriveIdentity | None = None
         self._lock = threading.Lock()
         self._status_changed = threading.Condition(self._lock)
+        self._listener: Callable[[], None] | None = None
         self._reset_rx()
         self._controlword = cia402.CW_DISABLE_VOLTAGE
         self._target_units = 0
@@ -789,3 +790,13 @@ class CanopenDrive:
                 self._statusword = decoded[cia402.STATUSWORD]
             self._tpdo_count[number] = self._tpdo_count.get(number, 0) + 1
             self._status_changed.notify_all()
+            listener = self._listener if number == max(self._tpdo_names, default=1) else None
+        if listener is not None:
+            listener()          # the last TPDO of a set (position): the feedback is whole
+
+    def set_listener(self, listener: Callable[[], None] | None) -> None:
+        """Called (from python-can's Notifier thread) when the last TPDO of a feedback set
+        has arrived: the node can publish the drive's state at once instead of at its next
+        poll."""
+        with self._lock:
+            self._listener = listener

@@ -11,7 +11,7 @@ nanoseconds, the caller's), so the timeouts are testable without waiting.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Callable, Protocol
 
 from his_control.core.errors import HisControlError
 
@@ -93,6 +93,11 @@ class MotorDrive(Protocol):
     def poll(self, now_ns: int) -> DriveFeedback:
         """Take in what the drive sent and return its latest feedback, with ``problems`` for
         anything overdue at ``now_ns``."""
+        ...
+
+    def set_listener(self, listener: Callable[[], None] | None) -> None:
+        """``listener`` is called, from the drive's own thread, when a new feedback set has
+        arrived (then :meth:`poll` returns it); a drive that is only polled never calls it."""
         ...
 
     def close(self) -> None:

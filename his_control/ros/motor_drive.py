@@ -42,6 +42,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.guard_condition import GuardCondition
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -196,6 +197,7 @@ class MotorDriveNode(OutputNode):
         self._published_ns: int | None = None
         self._refusals = RefusalLog(self.get_logger())
         self._tick: Timer | None = None
+        self._feedback_event: GuardCondition | None = None
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._steady = steady
         self.pub_state = self.create_publisher(JointState, 'actuator/state', STREAM_QOS)
@@ -241,6 +243,10 @@ class MotorDriveNode(OutputNode):
         self._armed()
         self._tick = self.create_timer(1.0 / p.control_rate_hz, self._on_tick,
                                        clock=self._steady)
+        # A drive that reports by events (CANopen TPDOs) wakes the executor when a feedback
+        # set is in: actuator/state goes out at once, not up to a tick later.
+        self._feedback_event = self.create_guard_condition(self._on_tick)
+        drive.set_listener(self._feedback_event.trigger)
         self.get_logger().info(f'configured: {self.identity.description}')
         return super().on_configure(state)
 
@@ -285,6 +291,11 @@ class MotorDriveNode(OutputNode):
         if self._tick is not None:
             self.destroy_timer(self._tick)
             self._tick = None
+        if self.drive is not None:
+            self.drive.set_listener(None)
+        if self._feedback_event is not None:
+            self.destroy_guard_condition(self._feedback_event)
+            self._feedback_event = None
         drive, self.drive = self.drive, None
         if drive is not None:
             self._halt(drive)

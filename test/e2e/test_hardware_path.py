@@ -16,6 +16,7 @@ does it (clear, ``~/fault_reset`` or deactivate, activate).
 from __future__ import annotations
 
 import os
+import signal
 import time
 from typing import Any, Iterator
 
@@ -38,7 +39,8 @@ from his_control.orchestration.description import (HARDWARE_LOOP, SIM_TIME,  # n
 from his_control.orchestration.experiment import RUNS, Operator, run_drop  # noqa: E402
 from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.orchestration.harness import RigClock  # noqa: E402
-from his_control.core.units import NS  # noqa: E402
+from his_control.core.units import NS, stamp_ns  # noqa: E402
+from his_control.recording.bag_reader import joint_field  # noqa: E402
 
 #: The topic path's drop-test peaks (deg), step drops in lock step (the main job's run).
 TOPIC_PATH_PEAK_DEG = {'passive': 4.560, 'moderate': 4.003, 'aggressive': 2.602}
@@ -51,6 +53,8 @@ SINGLE = {'executor': 'single'}
 
 
 ERROR = 2
+#: motor_drive's parameters in this graph (for a restart after a kill).
+MOTOR_DRIVE: dict[str, object] = {}
 #: Consecutive rig samples at exactly zero applied speed that count as "the motor stopped".
 HOLD = 20
 
@@ -80,6 +84,7 @@ def hardware_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[O
                 start_loop(graph, common={**SIM_TIME, **SINGLE}, names=HARDWARE_LOOP[1:],
                            params={**drivers,
                                    'lqr_controller': {'autostart': True, 'mode': 'passive'}})
+                MOTOR_DRIVE.update({**SIM_TIME, **SINGLE, **drivers['motor_drive']})
                 op.wait('the drive enabled and a valid estimate', lambda: _ready(op), 120.0,
                         progress=op.rig_time_ns)
                 yield op, graph
@@ -144,9 +149,8 @@ def _watch(op: Operator) -> tuple[list[Row], Any]:
 def _applied(msg: JointState) -> Row:
     """(stamp, the motor speed command the rig applied, receipt monotonic s) of a sim/truth
     sample."""
-    names = list(msg.name)
-    return (int(msg.header.stamp.sec) * NS + int(msg.header.stamp.nanosec),
-            float(msg.effort[names.index('his_motor')]), time.monotonic())
+    return (stamp_ns(msg.header.stamp), float(joint_field(msg, 'his_motor', 'effort')),
+            time.monotonic())
 
 
 def _stopped_from(rows: list[Row], since_ns: int) -> tuple[int, float] | None:
@@ -175,6 +179,9 @@ FAULTS = (
     ('fault', 'EMCY', 'fault_reset', 0.05, None),
     ('heartbeat_stop', 'heartbeat', 'reactivate', None, HEARTBEAT_S + 1.0),
     ('pdo_stop', 'PDO', 'reactivate', None, PDO_S + 1.0),
+    # off the bus: motor_drive sees its feedback PDOs stop first (1 s; its heartbeat at
+    # 2 s), and the drive, deaf to the host's heartbeat, quick-stops by itself after 2 s
+    ('mute', 'PDO', 'reactivate', None, PDO_S + 1.0),
 )
 
 
@@ -240,3 +247,85 @@ def _error(clock: RigClock, op: Operator, rx: float, says: str) -> str:
     message = found()
     assert message is not None
     return message
+
+
+def _drive_loop(op: Operator, clock: RigClock, applied: list[Row]) -> None:
+    """Reset, the controller active, a drop: the loop drives the motor hard."""
+    op.set_params('lqr_controller', {'mode': 'passive', 'design.preset': 'moderate'})
+    op.trigger(op.reset)
+    clock.spin(1.0)
+    op.set_params('lqr_controller', {'mode': 'active'})
+    op.trigger(op.drop)
+    clock.until('the motor driven by the loop',
+                lambda: any(abs(r[1]) > 1.0 for r in applied[-10:]), 5.0)
+
+
+def test_motor_drive_killed_the_drive_stops_by_itself(
+        hardware_graph: tuple[Operator, Any]) -> None:
+    """SIGKILL of motor_drive mid-drop: no quick stop is sent, the drive's heartbeat
+    consumer (0x1016, configured at configure) stops the motor; a new motor_drive takes the
+    drive back."""
+    op, graph = hardware_graph
+    applied, _ = _watch(op)
+    clock = RigClock(op, lambda: applied[-1][0] if applied else 0, 60.0)
+    _drive_loop(op, clock, applied)
+    proc = next(p for p in graph.nodes if p.name == 'motor_drive')
+    t_lo, rx = clock.now_ns(), time.monotonic()
+    os.killpg(proc.popen.pid, signal.SIGKILL)
+    assert proc.popen.wait(timeout=10) == -signal.SIGKILL
+    graph.stop_node(proc)
+    clock.until('sim_rig to report the drive stopped', lambda: op.value(
+        'sim_rig: rig', 'drive_state') in ('quick_stop_active', 'fault', 'switch_on_disabled')
+        and (d := op.latest('sim_rig: rig')) is not None and d.rx > rx, 30.0)
+    clock.spin(0.5)
+    stop = _stopped_from(applied, t_lo)
+    assert stop is not None, 'the motor never stopped'
+    t_stop, rx_stop = stop
+    print(f'\nmotor_drive killed: the drive stopped the motor by itself '
+          f'({op.value("sim_rig: rig", "drive_state")}) at most {rx_stop - rx:.3f} s of wall '
+          f'time after the kill (host heartbeat timeout '
+          f'{MOTOR_DRIVE["canopen.host_heartbeat_timeout_ms"]} ms)')
+    assert rx_stop - rx < int(MOTOR_DRIVE['canopen.host_heartbeat_timeout_ms']) / 1000 + 1.0
+    # A new motor_drive configures, enables and drives the motor again.
+    start_node(graph, 'motor_drive', params=MOTOR_DRIVE)
+    op.wait('the new motor_drive to enable the drive', lambda: op.value(
+        'sim_rig: rig', 'drive_state') == 'operation_enabled', 60.0, progress=clock.heard_ns)
+    _drive_loop(op, clock, applied)
+    graph.check_alive()
+
+
+def test_controller_killed_motor_drive_times_the_command_out(
+        hardware_graph: tuple[Operator, Any]) -> None:
+    """SIGKILL of the controller mid-drop: motor_drive's own command timeout sends 0."""
+    op, graph = hardware_graph
+    applied, _ = _watch(op)
+    clock = RigClock(op, lambda: applied[-1][0] if applied else 0, 60.0)
+    _drive_loop(op, clock, applied)
+    proc = next(p for p in graph.nodes if p.name == 'lqr_controller')
+    t_lo, rx = clock.now_ns(), time.monotonic()
+    os.killpg(proc.popen.pid, signal.SIGKILL)
+    assert proc.popen.wait(timeout=10) == -signal.SIGKILL
+    graph.stop_node(proc)
+    # Without commands the lock-stepped rig steps once per lockstep timeout (2 s of wall
+    # time): the stop is judged on the wall clock, by what the drive is told (sim_rig's
+    # status, once a second: an upper bound).
+
+    def told_zero() -> bool:
+        d = op.latest('sim_rig: rig')
+        return d is not None and d.rx > rx and \
+            float(d.values.get('drive_commanded_rad_s', 'nan')) == 0.0
+    op.wait('the drive told speed 0', told_zero, 30.0)
+    rx_zero = op.latest('sim_rig: rig').rx
+    op.wait('motor_drive to report the timeout', lambda: any(
+        d.values.get('reason') == 'timeout' for d in op.diags_of('motor_drive: drive', rx)),
+        30.0)
+    print(f'\ncontroller killed: motor_drive timed the command out and sent 0; the drive was '
+          f'told 0 at most {rx_zero - rx:.3f} s of wall time after the kill')
+    assert rx_zero - rx < 0.1 + 2.0           # command_timeout_s, a status period, a margin
+    assert t_lo > 0
+    start_node(graph, 'lqr_controller', params={**SIM_TIME, **SINGLE, 'autostart': True,
+                                                'mode': 'passive'})
+    op.wait('the new controller to command', lambda: op.value(
+        'motor_drive: drive', 'reason') != 'timeout', 60.0, progress=clock.heard_ns)
+    _drive_loop(op, clock, applied)
+    graph.check_alive()
