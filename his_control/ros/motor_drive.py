@@ -35,6 +35,7 @@ true; an enabled drive is enabled again and moves on the next fresh command.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -42,7 +43,6 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
-from rclpy.guard_condition import GuardCondition
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -197,7 +197,9 @@ class MotorDriveNode(OutputNode):
         self._published_ns: int | None = None
         self._refusals = RefusalLog(self.get_logger())
         self._tick: Timer | None = None
-        self._feedback_event: GuardCondition | None = None
+        # The drive's feedback is polled and published by the tick and, on a drive that
+        # reports by events, from the drive's thread (_on_feedback_event): one at a time.
+        self._feedback_lock = threading.Lock()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._steady = steady
         self.pub_state = self.create_publisher(JointState, 'actuator/state', STREAM_QOS)
@@ -243,10 +245,9 @@ class MotorDriveNode(OutputNode):
         self._armed()
         self._tick = self.create_timer(1.0 / p.control_rate_hz, self._on_tick,
                                        clock=self._steady)
-        # A drive that reports by events (CANopen TPDOs) wakes the executor when a feedback
-        # set is in: actuator/state goes out at once, not up to a tick later.
-        self._feedback_event = self.create_guard_condition(self._on_tick)
-        drive.set_listener(self._feedback_event.trigger)
+        # A drive that reports by events (CANopen TPDOs) says when a feedback set is in:
+        # actuator/state goes out at once, not up to a tick later.
+        drive.set_listener(self._on_feedback_event)
         self.get_logger().info(f'configured: {self.identity.description}')
         return super().on_configure(state)
 
@@ -293,9 +294,6 @@ class MotorDriveNode(OutputNode):
             self._tick = None
         if self.drive is not None:
             self.drive.set_listener(None)
-        if self._feedback_event is not None:
-            self.destroy_guard_condition(self._feedback_event)
-            self._feedback_event = None
         drive, self.drive = self.drive, None
         if drive is not None:
             self._halt(drive)
@@ -411,23 +409,46 @@ class MotorDriveNode(OutputNode):
         if drive is None:
             return
         now = time.monotonic_ns()
-        try:
-            fb = drive.poll(now)
-        except HisControlError as exc:
-            self.problem = f'poll failed: {exc}'
+        with self._feedback_lock:
+            try:
+                fb: DriveFeedback | None = drive.poll(now)
+            except HisControlError as exc:
+                fb = None
+                self.problem = f'poll failed: {exc}'
+            if fb is not None:
+                self.feedback = fb
+                self._publish_state(fb, now)
+        if fb is None:
             if self.drive_enabled:
                 self._stop_for_fault(self.problem)
             return
-        self.feedback = fb
         if self.problem.startswith('poll failed'):
             self.problem = ''         # the backend answers again
-        self._publish_state(fb, now)
         if self.drive_enabled and not self.fault:
             if fb.problems:
                 self._stop_for_fault('; '.join(fb.problems))
             elif fb.state not in ENABLED_STATES and not self.guard.estop_latched:
                 self._stop_for_fault(f'the drive left operation enabled: {fb.state}')
         self._command(tick=True)
+
+    def _on_feedback_event(self) -> None:
+        """The drive's thread: a feedback set is in; publish it now unless the tick is at it
+        (then it does). Faults are the tick's to judge."""
+        if not self._feedback_lock.acquire(blocking=False):
+            return
+        try:
+            drive = self.drive
+            if drive is None or not self.context.ok():
+                return
+            now = time.monotonic_ns()
+            fb = drive.poll(now)
+            self.feedback = fb
+            self._publish_state(fb, now)
+        except Exception as exc:  # noqa: BLE001 (the drive's thread must not die; the tick
+            # polls again and reports)
+            self.get_logger().debug(f'feedback event: {exc}')
+        finally:
+            self._feedback_lock.release()
 
     def _command(self, tick: bool = False) -> None:
         """Decide and, with the drive enabled and healthy, send the speed: on a command at
