@@ -171,17 +171,24 @@ def _stopped_from(rows: list[Row], since_ns: int) -> tuple[int, float] | None:
 DRIVERS = driver_params('.', 1, lockstep=True)['motor_drive']
 HEARTBEAT_S = float(DRIVERS['canopen.heartbeat_timeout_s'])
 PDO_S = float(DRIVERS['canopen.pdo_timeout_s'])
+HOST_S = int(DRIVERS['canopen.host_heartbeat_timeout_ms']) / 1000.0
+#: Wall time allowed beyond a supervision timeout: polls and scheduling, and the lock-stepped
+#: rig's pace (the stop is seen when the rig applies it: at a quarter of real time, as on a
+#: loaded machine, half a second of rig time is two of wall time).
+SLACK_S = 3.0
 #: (the injected fault, what motor_drive says, how it is recovered, the bound on the time
 #: from the injection to the motor stopped: in rig time for the drive's own reaction (the
 #: next sample), in wall time for motor_drive's supervision, whose timeouts run on the
-#: steady clock, plus 1 s for polls and scheduling on a loaded machine)
+#: steady clock, plus SLACK_S)
 FAULTS = (
     ('fault', 'EMCY', 'fault_reset', 0.05, None),
-    ('heartbeat_stop', 'heartbeat', 'reactivate', None, HEARTBEAT_S + 1.0),
-    ('pdo_stop', 'PDO', 'reactivate', None, PDO_S + 1.0),
+    ('heartbeat_stop', 'heartbeat', 'reactivate', None, HEARTBEAT_S + SLACK_S),
+    ('pdo_stop', 'PDO', 'reactivate', None, PDO_S + SLACK_S),
     # off the bus: motor_drive sees its feedback PDOs stop first (1 s; its heartbeat at
-    # 2 s), and the drive, deaf to the host's heartbeat, quick-stops by itself after 2 s
-    ('mute', 'PDO', 'reactivate', None, PDO_S + 1.0),
+    # 2 s), but the drive is deaf to its quick stop: it stops by itself when it misses the
+    # host's heartbeat (2 s), and the lock-stepped rig, waiting for the deaf drive's command
+    # frames, steps on then
+    ('mute', 'PDO', 'reactivate', None, HOST_S + SLACK_S),
 )
 
 
@@ -285,7 +292,7 @@ def test_motor_drive_killed_the_drive_stops_by_itself(
           f'({op.value("sim_rig: rig", "drive_state")}) at most {rx_stop - rx:.3f} s of wall '
           f'time after the kill (host heartbeat timeout '
           f'{MOTOR_DRIVE["canopen.host_heartbeat_timeout_ms"]} ms)')
-    assert rx_stop - rx < int(MOTOR_DRIVE['canopen.host_heartbeat_timeout_ms']) / 1000 + 1.0
+    assert rx_stop - rx < int(MOTOR_DRIVE['canopen.host_heartbeat_timeout_ms']) / 1000 + SLACK_S
     # A new motor_drive configures, enables and drives the motor again.
     start_node(graph, 'motor_drive', params=MOTOR_DRIVE)
     op.wait('the new motor_drive to enable the drive', lambda: op.value(
