@@ -115,6 +115,7 @@ class SimRigNode(Node):
         self._overruns = 0
         self._published = 0
         self._lockstep_misses = 0
+        self._fault_since = {'left': 0, 'right': 0}   # rig ns the fault mode last changed
         self._refusals = RefusalLog(self.get_logger())
         self._waiting_since = 0
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -216,6 +217,10 @@ class SimRigNode(Node):
             self.get_logger().warn(f'simulated drive fault: {new.device_faults.drive}')
         with self._lock:
             self.rig.set_faults(new.fault_left, new.fault_right)
+            for side, was, now in (('left', old.fault_left, new.fault_left),
+                                   ('right', old.fault_right, new.fault_right)):
+                if now.mode != was.mode:
+                    self._fault_since[side] = self.rig.t_ns   # the first sample it affects
             self.rig.params = new
             self.rig.drop_moment_nm = self.rig.resolve_drop_moment(new.drop)
 
@@ -429,6 +434,9 @@ class SimRigNode(Node):
             'malformed_messages': self._refusals.malformed,
             'fault_left': p.fault_left.mode,
             'fault_right': p.fault_right.mode,
+            # rig time (s) from which the current mode applies: a fault's own start
+            'fault_left_since_s': f'{self._fault_since["left"] / 1e9:.3f}',
+            'fault_right_since_s': f'{self._fault_since["right"] / 1e9:.3f}',
             **self._device_values(),
         }))
         self.pub_diag.publish(arr)

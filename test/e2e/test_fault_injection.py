@@ -482,6 +482,16 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         # The rig has applied the fault once the parameter call returns; samples stamped
         # before then were good (a loaded rig takes its time to answer).
         t_applied = rig.rig_time_after()
+        # ... and it says from which of its samples on (the latency's start: under load the
+        # parameter call alone took a second of rig time).
+        rx_applied = time.monotonic()
+        rig.until(f'sim_rig to report {side} {mode}', lambda: any(
+            d.values.get(f'fault_{side}') == mode
+            for d in p.diags_of('sim_rig: rig', rx_applied)), 10.0)
+        since = next(d for d in p.diags_of('sim_rig: rig', rx_applied)
+                     if d.values.get(f'fault_{side}') == mode)
+        t_fault = round(float(since.values[f'fault_{side}_since_s']) * 1000) * MS
+        assert t_set - 10 * MS <= t_fault <= t_applied
         rig.until(f'{side} {mode}: an invalid estimate', lambda: any(
             not e[2] for e in p.estimate[-50:] if e[3] > rx_set), 10.0)
         said = rig.said(driver, rx_set, ERROR, f'{mode}:')
@@ -493,7 +503,7 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         invalid_said.append(stopped.message == CTRL_INVALID)
         detect = LVDT['stuck_time_s'] if mode == 'stuck' else 0.0
         bound = detect + EST['invalid_timeout_s'] + SLACK_S
-        rig.spin_to(max(rig.now_ns() + 3 * NS // 10, t_set + int((bound + 0.3) * NS)))
+        rig.spin_to(max(rig.now_ns() + 3 * NS // 10, t_fault + int((bound + 0.3) * NS)))
         ctrl_after = rig.fresh_status('lqr_controller')
         answered = int(ctrl_after.values['invalid']) - int(ctrl_before.values['invalid'])
         rx_clear, t_clear = time.monotonic(), rig.now_ns()
@@ -521,7 +531,7 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         assert late == [], f'{side} {mode}: {len(late)} displacements published while faulted'
         rig.until(f'the {side} driver ok again', lambda: any(
             d.level == 0 and d.message == 'ok' for d in p.diags_of(driver, rx_clear)), 5.0)
-        latency = (t_zero - t_set) / NS
+        latency = (t_zero - t_fault) / NS
         recovery = (t_back - t_clear) / NS
         print(f'{side} LVDT {mode}: motor command 0 after {latency:.3f} s (bound {bound:.2f} s:'
               f' {"stuck_time_s + " if detect else ""}invalid_timeout_s + {SLACK_S} s), held '
