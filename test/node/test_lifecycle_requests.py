@@ -83,9 +83,11 @@ class Requests:
         if key not in self._clients:
             self._clients[key] = self.node.create_client(cls, f'{fqn}/{srv}')
         client = self._clients[key]
-        assert spin_until(self.executor, client.service_is_ready, 10.0), f'{fqn}/{srv}'
+        # Bounds on events (discovery of a node just made, its answer), not speed limits: a
+        # fresh-clone suite run once waited over 10 s for a service of a new node to match.
+        assert spin_until(self.executor, client.service_is_ready, 60.0), f'{fqn}/{srv}'
         future = client.call_async(req)
-        assert spin_until(self.executor, future.done, 10.0), f'{fqn}/{srv}: no answer'
+        assert spin_until(self.executor, future.done, 30.0), f'{fqn}/{srv}: no answer'
         return future.result()
 
     def change(self, fqn: str, transition: int | str) -> bool:
