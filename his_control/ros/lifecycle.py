@@ -141,9 +141,13 @@ class OutputNode(ManagedNode):
     ends its work (cleanup, error, shutdown, Ctrl-C or SIGTERM through :meth:`stop`, the
     node destroyed) brings the output to rest and releases its device, once.
 
-    A subclass implements :meth:`_release` (halt, then close) and calls
-    :meth:`_armed` when a configure has opened the device again.
+    A subclass implements :meth:`_release` (halt, then close) and :meth:`_estop_now`, holds
+    its guard (a :class:`his_control.core.command_gate.HeldCommand`) as ``guard``, wires
+    ``actuator/estop`` and ``~/estop`` to :meth:`_on_estop` and :meth:`_on_estop_service`,
+    and calls :meth:`_armed` when a configure has opened the device again.
     """
+
+    guard: Any
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         self._stopped_for_good = False
@@ -151,6 +155,23 @@ class OutputNode(ManagedNode):
 
     def _release(self) -> None:
         """Bring the output to rest and close the device; safe when nothing is open."""
+        raise NotImplementedError
+
+    def _on_estop(self, msg: Any) -> None:
+        """``actuator/estop`` (std_msgs/Bool): true latches the e-stop; its state is kept."""
+        self.guard.estop_asserted(bool(msg.data), 'actuator/estop')
+        if msg.data:
+            self._estop_now()
+
+    def _on_estop_service(self, _req: Any, res: Any) -> Any:
+        """``~/estop`` (std_srvs/Trigger): latch the e-stop."""
+        self.guard.latch_estop('~/estop')
+        self._estop_now()
+        res.success, res.message = True, 'e-stop latched: ~/reset_estop to clear it'
+        return res
+
+    def _estop_now(self) -> None:
+        """Bring the output to rest at once (the e-stop just latched)."""
         raise NotImplementedError
 
     def _armed(self) -> None:

@@ -341,18 +341,6 @@ class MotorDriveNode(OutputNode):
             return
         self._command()
 
-    def _on_estop(self, msg: Bool) -> None:
-        self.guard.estop_asserted(bool(msg.data), 'actuator/estop')
-        if msg.data:
-            self._estop_now()
-
-    def _on_estop_service(self, _req: Trigger.Request,
-                          res: Trigger.Response) -> Trigger.Response:
-        self.guard.latch_estop('~/estop')
-        self._estop_now()
-        res.success, res.message = True, 'e-stop latched: ~/reset_estop to clear it'
-        return res
-
     def _estop_now(self) -> None:
         self.last = Decision(0.0, 'estop', 0.0, self.last.piston_m)
         if self.drive is not None and self.drive_enabled:

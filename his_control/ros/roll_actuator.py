@@ -271,18 +271,6 @@ class RollActuatorNode(OutputNode):
             return
         self._command()
 
-    def _on_estop(self, msg: Bool) -> None:
-        self.guard.estop_asserted(bool(msg.data), 'actuator/estop')
-        if msg.data:
-            self._estop_now()
-
-    def _on_estop_service(self, _req: Trigger.Request,
-                          res: Trigger.Response) -> Trigger.Response:
-        self.guard.latch_estop('~/estop')
-        self._estop_now()
-        res.success, res.message = True, 'e-stop latched: ~/reset_estop to clear it'
-        return res
-
     def _estop_now(self) -> None:
         """Zero moment at once (a step, not the ramp)."""
         if self.following:
