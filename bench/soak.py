@@ -121,8 +121,16 @@ LOOP_NICE = 5
 class Limits:
     """What FAILs, and why these numbers.
 
-    * Messages: none may be lost, not one (the recorder must keep up at this load; a loss is
-      a bug, not noise).
+    * Messages: none may be lost in the run, not one (the recorder must keep up at this
+      load; a loss is a bug, not noise): the bag's counts and the recorder's own, between
+      two statuses of each publisher in the run. The recorder's count over its whole
+      recording must equal the holes the bag's sequence numbers show. Holes before the run
+      and after it are printed, not judged: in sim time the recorder joins a loop already
+      running at 200 Hz (its clock comes from the rig), and while it subscribes to 13 topics
+      and fetches five nodes' parameters, about 2600 messages a second come in; a stall of
+      a few hundred ms of its transport on a loaded machine loses best-effort samples (a CI
+      run: 26 on each of the four LVDT topics, 0 in the run). That is its start-up on a
+      busy graph, which its diagnostics report (WARN, 'N messages lost'), not its capacity.
     * Memory: a leak of one 100-byte object per 200 Hz sample is 1.2 MB/min; the bag's
       growing summary (one chunk index a second in the recorder) is about 0.1 MB/min and the
       allocators' steps are a few hundred kB. 1024 kB/min after the warm-up catches the first
@@ -171,7 +179,8 @@ class TopicCount:
     recorded: int
     seq_gaps: int = 0        # holes in the publisher's sequence numbers in the window
     stamp_holes: int = 0     # rig topics: missing 5 ms stamps not explained by overruns
-    bag_seq_gaps: int = 0    # sequence holes over the whole bag (start-up and end too)
+    gaps_before: int = 0     # sequence holes before the window (the recorder's start-up)
+    gaps_after: int = 0      # and after it (the loop stopping)
 
     @property
     def lost(self) -> int:
@@ -288,6 +297,25 @@ def seq_gaps(seqs: np.ndarray) -> int:
     return int(u[-1] - u[0] + 1 - u.size)
 
 
+def gaps_outside(seqs: np.ndarray, inside: np.ndarray, after: np.ndarray) -> tuple[int, int]:
+    """Sequence holes outside a window: (before it, after it).
+
+    ``inside``, ``after``: masks of the messages in and past the window. A hole belongs to
+    the message that follows it: the one between the last message before the window and the
+    first in it is lost before the window (the window's counts start from that message).
+    """
+    if seqs.size == 0:
+        return 0, 0
+    order = np.argsort(seqs, kind='stable')
+    s, late = seqs[order], after[order]
+    keep = np.concatenate(([True], np.diff(s) > 0))       # duplicates are no holes
+    s, late = s[keep], late[keep]
+    holes = np.concatenate(([0], np.diff(s) - 1))
+    n_after = int(np.sum(holes[late]))
+    n_before = seq_gaps(seqs) - seq_gaps(seqs[inside]) - n_after
+    return n_before, n_after
+
+
 def count_rig_topic(topic: str, stamps: np.ndarray, seqs: np.ndarray,
                     diag_a: dict[str, Any], diag_b: dict[str, Any],
                     period_ns: int) -> TopicCount:
@@ -307,8 +335,9 @@ def count_rig_topic(topic: str, stamps: np.ndarray, seqs: np.ndarray,
     missing = int(np.sum(np.maximum(steps - 1, 0)))
     skipped = int(diag_b['overruns'] - diag_a['overruns'])
     holes = max(missing - skipped, 0)
+    before, after = gaps_outside(seqs, sel, stamps > diag_b['stamp'])
     return TopicCount(topic, 'sim_rig samples_published', expected, int(s.size),
-                      seq_gaps(seqs[sel]), holes)
+                      seq_gaps(seqs[sel]), holes, before, after)
 
 
 def count_by_publish_time(topic: str, reference: str, publish_ns: np.ndarray,
@@ -324,7 +353,9 @@ def count_by_publish_time(topic: str, reference: str, publish_ns: np.ndarray,
     expected = sum(int(diag_b[k]) - int(diag_a[k]) for k in keys)
     sel = (publish_ns > diag_a['publish']) & (publish_ns <= diag_b['publish'])
     counted = sel if mask is None else sel & mask
-    return TopicCount(topic, reference, expected, int(np.sum(counted)), seq_gaps(seqs[sel]))
+    before, after = gaps_outside(seqs, sel, publish_ns > diag_b['publish'])
+    return TopicCount(topic, reference, expected, int(np.sum(counted)), seq_gaps(seqs[sel]),
+                      0, before, after)
 
 
 def slope_kb_min(t_s: np.ndarray, rss_kb: np.ndarray) -> float:
@@ -508,11 +539,17 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
         info['messages_read'] += len(bag.messages)
         lags = []
         for topic in RIG_TOPICS:
-            arrays = TopicArrays.of(bag.on(topic))
-            counts.append(count_rig_topic(topic, arrays.stamp, arrays.seq, ra, rb, period_ns))
-            counts[-1].bag_seq_gaps = seq_gaps(arrays.seq)
-            sel = (arrays.stamp > ra['stamp']) & (arrays.stamp <= rb['stamp'])
-            lags.append(arrays.log[sel] - arrays.stamp[sel])
+            rig_arr = TopicArrays.of(bag.on(topic))
+            counts.append(count_rig_topic(topic, rig_arr.stamp, rig_arr.seq, ra, rb,
+                                          period_ns))
+            sel = (rig_arr.stamp > ra['stamp']) & (rig_arr.stamp <= rb['stamp'])
+            lags.append(rig_arr.log[sel] - rig_arr.stamp[sel])
+            if topic == 'sim/truth':
+                truth_stamps = np.sort(rig_arr.stamp[sel])
+                all_truth = np.sort(rig_arr.stamp)
+                decoded = [bag.decode(m) for m in bag.on(topic)]
+                peaks = drop_peaks(rig_arr.stamp, np.array([d.position[0] for d in decoded]),
+                                   np.array([d.position[6] for d in decoded]))
         # How far the recorder was behind the rig: its clock at receipt less the sample's
         # stamp (wall ms in real time, rig ms in sim time); its queues are 1000 deep (5 s of
         # samples at 200 Hz), the reliable publishers' histories 100 (0.5 s).
@@ -520,13 +557,6 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
         if lag.size:
             info['recorder_lag_ms'] = (float(np.median(lag)), float(np.percentile(lag, 99)),
                                        float(lag.max()))
-            if topic == 'sim/truth':
-                sel = (arrays.stamp > ra['stamp']) & (arrays.stamp <= rb['stamp'])
-                truth_stamps = np.sort(arrays.stamp[sel])
-                all_truth = np.sort(arrays.stamp)
-                decoded = [bag.decode(m) for m in bag.on(topic)]
-                peaks = drop_peaks(arrays.stamp, np.array([d.position[0] for d in decoded]),
-                                   np.array([d.position[6] for d in decoded]))
         info['rig'] = {'real_time_factor': rb.get('real_time_factor', 'n/a'),
                        'overruns': rb['overruns'], 'samples_published': rb['published'],
                        'lockstep_misses': rb.get('lockstep_misses', 'n/a'),
@@ -612,9 +642,6 @@ def analyse_bag(bag_path: Path, t0_ns: int, t1_ns: int, window_s: float,
             (float(d['estimate_age_max_ms']) for d in diags['lqr_controller']
              if 'estimate_age_max_ms' in d and t0_ns <= d['publish'] <= t1_ns),
             default=math.nan)
-    for t in counts:
-        if t.topic in arrays:
-            t.bag_seq_gaps = seq_gaps(arrays[t.topic].seq)
     info['loop'] = loop
     rec = windows['mcap_recorder']
     if rec is not None:
@@ -870,19 +897,28 @@ def run(args: argparse.Namespace, work: Path) -> Figures:
         problems.append('the recorder did not report a clean close in its log')
     else:
         written, _topics, lost = (int(v) for v in closed[-1])
-        recorder['lost (its sequence gaps, at close)'] = lost
+        info['recorder_lost_total'] = lost
         info['messages_written'] = written
+        holes = sum(t.seq_gaps + t.gaps_before + t.gaps_after for t in counts)
+        if lost != holes:
+            problems.append(f'the recorder counted {lost} messages lost over the recording, '
+                            f'the bag has {holes} holes in its sequence numbers')
         if written != info.get('messages_read'):
             problems.append(f'the recorder wrote {written} messages, the bag reads '
                             f'{info.get("messages_read")}')
     last = info.get('recorder_last', {})
-    for key in ('lost_sequence_gaps', 'write_errors'):
-        recorder[key] = int(last.get(key, 0))
+    rec_window = info.get('recorder_window')
+    # Its losses in the run (between its first and last status in it), like the bag's counts;
+    # those of its start-up and of the stopping are printed beside (see Limits).
+    gaps_total = int(last.get('lost_sequence_gaps', 0))
+    recorder['lost_sequence_gaps'] = gaps_total if rec_window is None else \
+        int(rec_window[1].get('lost_sequence_gaps', 0)) - \
+        int(rec_window[0].get('lost_sequence_gaps', 0))
+    recorder['write_errors'] = int(last.get('write_errors', 0))
     # Messages that came before the recorder's first /clock (sim time: it has no time to log
     # them with; real time: always 0). Its clock never goes back to 0 once set, so they are
     # all from the start-up, before the run and outside every count; judged in the run (the
     # recorder's diagnostics at its start and end), the start-up's printed beside it.
-    rec_window = info.get('recorder_window')
     before_clock = int(last.get('dropped_before_clock', 0))
     if rec_window is not None:
         recorder['dropped_before_clock'] = before_clock - int(
@@ -944,20 +980,28 @@ def report(fig: Figures, args: argparse.Namespace, lim: Limits) -> list[str]:
     print('messages: the bag against what each publisher says it sent (between two of its '
           '/diagnostics)')
     print('| topic | expected | from | in bag | lost | sequence gaps | stamp holes | '
-          'gaps, whole bag |')
-    print('|---|---|---|---|---|---|---|---|')
+          'gaps before the run | gaps after it |')
+    print('|---|---|---|---|---|---|---|---|---|')
     for t in fig.topics:
         print(f'| {t.topic} | {t.expected} | {t.reference} | {t.recorded} | {t.lost} | '
-              f'{t.seq_gaps} | {t.stamp_holes} | {t.bag_seq_gaps} |')
+              f'{t.seq_gaps} | {t.stamp_holes} | {t.gaps_before} | {t.gaps_after} |')
     total_lost = sum(max(t.lost, 0) + t.seq_gaps + t.stamp_holes for t in fig.topics)
     print(f'| **all** | {sum(t.expected for t in fig.topics)} | | '
           f'{sum(t.recorded for t in fig.topics)} | {total_lost} | | | '
-          f'{sum(t.bag_seq_gaps for t in fig.topics)} |')
+          f'{sum(t.gaps_before for t in fig.topics)} | '
+          f'{sum(t.gaps_after for t in fig.topics)} |')
     print()
     rec = ', '.join(f'{k} {v}' for k, v in fig.recorder.items())
-    print(f'recorder (its own counters): {rec}; lost by topic: '
-          f'{info.get("recorder_lost_by_topic", "n/a")}; {info.get("messages_written", "?")} '
+    print(f'recorder (its own counters, in the run): {rec}; over the whole recording: lost '
+          f'{info.get("recorder_lost_total", "?")} (by topic: '
+          f'{info.get("recorder_lost_by_topic", "n/a")}), {info.get("messages_written", "?")} '
           f'messages written, bag {info.get("bag_mb", 0):.1f} MB')
+    outside = sum(t.gaps_before + t.gaps_after for t in fig.topics)
+    if outside:
+        print(f'note: {outside} messages lost outside the run, not judged: '
+              + ', '.join(f'{t.topic} {t.gaps_before} before, {t.gaps_after} after'
+                          for t in fig.topics if t.gaps_before or t.gaps_after)
+              + ' (see Limits: the recorder joins a running loop)')
     if 'recorder_lag_ms' in info:
         med, p99, worst = info['recorder_lag_ms']
         print(f'recorder lag behind the rig (its clock at receipt less the sample stamp, '

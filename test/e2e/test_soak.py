@@ -79,12 +79,15 @@ def test_quick_soak_passes_and_loses_nothing(tmp_path: Path) -> None:
             assert topic in rows, f'no row for {topic}'
     for node in soak.NODES:
         assert f'/diagnostics ({node})' in rows
-    for topic, (expected, _src, in_bag, lost, gaps, holes, whole) in rows.items():
+    for topic, (expected, _src, in_bag, lost, gaps, holes, before, after) in rows.items():
+        # Holes before and after the run are the recorder's start-up on a running loop and
+        # the stopping: printed (and checked against its own count by the soak), not judged.
+        assert int(before) >= 0 and int(after) >= 0, topic
         if topic == '**all**':
-            assert (lost, whole) == ('0', '0')
+            assert lost == '0'
             continue
         assert int(expected) > 0, topic
-        assert (in_bag, lost, gaps, holes, whole) == (expected, '0', '0', '0', '0'), topic
+        assert (in_bag, lost, gaps, holes) == (expected, '0', '0', '0'), topic
     # 200 Hz for 25 s of rig time: each rig topic holds about 5000 samples between its
     # diagnostics (less the rig time between the run's ends and the diagnostics nearest them).
     assert 4000 <= int(rows['sim/truth'][0]) <= 5200
@@ -255,6 +258,27 @@ def test_rig_counting_finds_a_lost_sample_and_excuses_skipped_ones() -> None:
     extra = np.concatenate(([t0 - PERIOD], stamps, [int(stamps[-1]) + PERIOD]))
     out = soak.count_rig_topic('sim/truth', extra, np.arange(0, 102), a, b, PERIOD)
     assert (out.recorded, out.lost) == (100, 0)
+
+
+def test_holes_before_and_after_the_window_are_told_apart() -> None:
+    t0 = 10 * 10 ** 9
+    stamps = t0 + PERIOD * np.arange(-20, 121)              # 20 before, 100 in, 20 after
+    seqs = np.arange(1, 142)
+    a, b = rig_diag(t0, 50), rig_diag(t0 + 100 * PERIOD, 150)
+    keep = np.ones(stamps.size, dtype=bool)
+    keep[[3, 4, 5]] = False                                 # the start-up lost three
+    keep[20] = False                                        # the last one before the window
+    keep[130] = False                                       # one after it
+    c = soak.count_rig_topic('lvdt/left/raw', stamps[keep], seqs[keep], a, b, PERIOD)
+    assert (c.lost, c.seq_gaps, c.stamp_holes, c.gaps_before, c.gaps_after) == \
+        (0, 0, 0, 4, 1)
+    keep[60] = False                                        # and one in the window
+    c = soak.count_rig_topic('lvdt/left/raw', stamps[keep], seqs[keep], a, b, PERIOD)
+    assert (c.lost, c.seq_gaps, c.gaps_before, c.gaps_after) == (1, 1, 4, 1)
+    assert soak.gaps_outside(np.array([5, 5, 7, 9]), np.array([False, False, True, False]),
+                             np.array([False, False, False, True])) == (1, 1)
+    assert soak.gaps_outside(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool),
+                             np.zeros(0, dtype=bool)) == (0, 0)
 
 
 def test_publish_time_counting_and_sequence_gaps() -> None:
