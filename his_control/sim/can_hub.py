@@ -249,6 +249,27 @@ class CanHub:
         except ClientDropped as exc:
             self._drop(client, str(exc), error=True)
 
+    def _read_rest(self, client: _Client) -> None:
+        """What a client sent before it went away, relayed before it is dropped.
+
+        A write to a client that has closed fails (EPIPE, or ECONNRESET after its RST) while
+        its last frames may still sit unread in the socket: a host that sends quick stop and
+        disable and exits at once. Dropped unread, the drive would never get them.
+        """
+        while client.sock in self._clients:
+            try:
+                data = client.sock.recv(4096)
+            except OSError:             # nothing more (would block), or reset with nothing
+                return
+            if not data:
+                return
+            client.inbuf += data
+            try:
+                self._parse(client)
+            except ClientDropped as exc:
+                self._drop(client, str(exc), error=True)
+                return
+
     def _parse(self, client: _Client) -> None:
         while True:
             buf = client.inbuf.lstrip()
@@ -338,6 +359,7 @@ class CanHub:
         except (BlockingIOError, InterruptedError):
             pass
         except OSError as exc:
+            self._read_rest(client)
             self._drop(client, f'write failed: {exc}')
             return
         events = selectors.EVENT_READ | (selectors.EVENT_WRITE if client.outbuf else 0)

@@ -1,4 +1,4 @@
-"""Every lifecycle request in every state, for both managed nodes: they survive and answer.
+"""Every lifecycle request in every state, for the managed nodes: they survive and answer.
 
 rclpy 7.1.6 raises ``Transition is not registered`` out of the ``~/change_state`` callback (and
 ``trigger_*``) for a transition the current state does not have, and the executor dies with
@@ -27,9 +27,11 @@ from rclpy.parameter import Parameter  # noqa: E402
 from his_control.ros.fvi_sweep import FviSweepNode  # noqa: E402
 from his_control.ros.lifecycle import ManagedNode  # noqa: E402
 from his_control.ros.lqr_controller import LqrControllerNode  # noqa: E402
+from his_control.ros.motor_drive import MotorDriveNode  # noqa: E402
 from his_control.ros.roll_actuator import RollActuatorNode  # noqa: E402
 from his_control.ros.runner import make_executor  # noqa: E402
-from his_control.sim.iio_device import rig_device  # noqa: E402
+from his_control.sim.iio_device import (DRIVE_ENABLE, MOTOR_COUNTER,  # noqa: E402
+                                        SPEED_COMMAND, rig_device)
 
 #: The ROS 2 managed-node state machine (design.ros2.org/articles/node_lifecycle.html):
 #: the transitions each primary state has, id -> the state it ends in.
@@ -119,7 +121,20 @@ def _roll(ctx: Any, ns: str, tmp_path: Path) -> ManagedNode:
         Parameter('load_cell.device_dir', value=str(dev.dir))])
 
 
-NODES = {'lqr_controller': _lqr, 'fvi_sweep': _fvi, 'roll_actuator': _roll}
+def _motor(ctx: Any, ns: str, tmp_path: Path) -> ManagedNode:
+    # The analog backend on a simulated sysfs: its lifecycle is the node's, the backend's
+    # own faults are test_motor_drive_node's (the CANopen one too).
+    dev = rig_device(tmp_path / ns.strip('/'))
+    return MotorDriveNode(context=ctx, namespace=ns, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {
+            'backend': 'analog', 'analog.dac_device_dir': str(dev.dir),
+            'analog.dac_channel': SPEED_COMMAND,
+            'analog.counter_path': str(dev.counter_file(MOTOR_COUNTER)),
+            'analog.enable_path': str(dev.gpio_file(DRIVE_ENABLE))}.items()])
+
+
+NODES = {'lqr_controller': _lqr, 'fvi_sweep': _fvi, 'roll_actuator': _roll,
+         'motor_drive': _motor}
 
 
 class Fleet:
@@ -144,7 +159,7 @@ class Fleet:
         node.destroy_node()
 
 
-@pytest.fixture(params=['lqr_controller', 'fvi_sweep', 'roll_actuator'])
+@pytest.fixture(params=list(NODES))
 def fleet(request: Any, ros_context: Any, executor: Any, tmp_path: Path) -> Fleet:
     return Fleet(ros_context, executor, tmp_path, request.param)
 
@@ -201,7 +216,7 @@ def test_every_trigger_in_every_state(fleet: Fleet, state: str) -> None:
             fleet.drop(node)
 
 
-@pytest.mark.parametrize('kind', ['lqr_controller', 'fvi_sweep', 'roll_actuator'])
+@pytest.mark.parametrize('kind', list(NODES))
 def test_refused_requests_on_the_events_executor(ros_context: Any, tmp_path: Path,
                                                  kind: str) -> None:
     """The default executor of lqr_controller (rclpy's C++ events executor) calls the

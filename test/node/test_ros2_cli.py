@@ -1,10 +1,8 @@
 """The nodes as the real ``ros2`` command line sees them (ros2cli 0.32.2, Jazzy).
 
-PyPI has no ros2cli: ``../shared/ros2-tools`` builds a venv with its Jazzy sources
-(``install.sh``, idempotent; ``HIS_ROS2_TOOLS_VENV`` names the venv, default
-``~/.cache/his_control/ros2-tools``). Without that folder (a machine with a real ROS
-install) these tests skip. The node executables run from this venv, the CLI from that one;
-they meet over DDS on a claimed domain (loopback only).
+The CLI comes from ``../shared/ros2-tools`` (see ``test/ros2_tools.py``; without it these
+tests skip). The node executables run from this venv, the CLI from that one; they meet over
+DDS on a claimed domain (loopback only).
 
 * ``ros2 param describe``: start-only parameters are read-only, the open bound of
   ``max_speed_rad_s`` is above 0 and said so, ``autostart`` is described;
@@ -24,7 +22,9 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import pytest
+import ros2_tools
 from conftest import spin_until
+from ros2_tools import Cli
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -33,52 +33,12 @@ from rcl_interfaces.srv import ListParameters  # noqa: E402
 from his_control.domains import claim_domain  # noqa: E402
 from his_control.orchestration.graph import Graph  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
-TOOLS = ROOT.parent / 'shared' / 'ros2-tools'
-VENV = Path(os.environ.get('HIS_ROS2_TOOLS_VENV',
-                           Path.home() / '.cache' / 'his_control' / 'ros2-tools'))
-CLI_TIMEOUT_S = 120.0
-GRAPH_TRIES = 4
 READY_S = 90.0
-
-
-class Cli:
-    """Runs ``ros2 ...`` from the tools venv on the graph's domain."""
-
-    def __init__(self, domain_id: int) -> None:
-        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
-                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                        AMENT_PREFIX_PATH=str(VENV), PYTHONUNBUFFERED='1')
-        self.env.pop('PYTHONPATH', None)     # the tools venv has its own packages
-
-    def __call__(self, *args: str,
-                 timeout_s: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([str(VENV / 'bin' / 'ros2'), *args], env=self.env,
-                              capture_output=True, text=True, timeout=timeout_s)
-
-    def graph(self, verb: str, *args: str) -> subprocess.CompletedProcess[str]:
-        """A verb that discovers the graph: without the daemon, give discovery time.
-
-        On a loaded machine discovery can take longer than the spin time; the verb then
-        refuses before it sends anything ('Node not found'), so that answer alone is retried.
-        """
-        cmd = (verb, *args[:1], '--no-daemon', '--spin-time', '3', *args[1:])
-        for _ in range(GRAPH_TRIES):
-            result = self(*cmd)
-            if 'Node not found' not in result.stdout + result.stderr:
-                break
-        return result
 
 
 @pytest.fixture(scope='module')
 def tools_venv() -> Path:
-    if not (TOOLS / 'install.sh').is_file():
-        pytest.skip(f'{TOOLS} is absent: no ros2 command line to test with (a machine with a '
-                    'ROS 2 install runs the real one by hand)')
-    result = subprocess.run(['bash', str(TOOLS / 'install.sh'), str(VENV)],
-                            capture_output=True, text=True, timeout=1800)
-    assert result.returncode == 0, result.stdout + result.stderr
-    return VENV
+    return ros2_tools.tools_venv()
 
 
 def _wait_spinning(ctx: Any, names: list[str], graph: Graph) -> None:
@@ -227,7 +187,7 @@ def _call_again_if_lost(cli: Cli, *args: str) -> subprocess.CompletedProcess[str
     for it forever. On a loaded machine discovery takes longer than that (seen: a refused
     change_state to fvi_sweep answered nothing in 120 s, with one core kept busy).
     """
-    for _ in range(GRAPH_TRIES - 1):
+    for _ in range(ros2_tools.GRAPH_TRIES - 1):
         try:
             return cli('service', 'call', *args, timeout_s=CALL_TRY_S)
         except subprocess.TimeoutExpired:

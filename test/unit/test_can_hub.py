@@ -5,6 +5,7 @@ reached states; the timeouts only bound a failure."""
 from __future__ import annotations
 
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -208,3 +209,41 @@ def test_canopen_drive_and_simulated_drive_over_the_hub(hub: CanHub) -> None:
     finally:
         drive.close()
         sim.stop()
+
+
+def test_the_last_frames_of_a_client_that_left_are_relayed() -> None:
+    """A host sends its last frames (quick stop, disable) and exits; the hub then fails to
+    write a drive's TPDO to it. Those frames must still reach the drive: the hub reads what
+    the client sent before it drops it. Driven step by step (no serving thread), so the order
+    is the bad one every time: the write before the read."""
+    hub = CanHub().bind()
+    try:
+        socks = []
+        for _ in range(2):
+            s = socket.create_connection(('127.0.0.1', hub.port), timeout=WAIT_S)
+            hub._accept()
+            socks.append(s)
+        host, drive = socks
+        clients = {c.sock.getpeername(): c for c in hub._clients.values()}
+        c_host, c_drive = clients[host.getsockname()], clients[drive.getsockname()]
+        for sock, c in ((host, c_host), (drive, c_drive)):
+            assert sock.recv(64) == b'< hi >'
+            for line in (b'< open can0 >', b'< rawmode >'):
+                sock.sendall(line)
+                hub._read(c)
+                assert sock.recv(64) == b'< ok >'
+            c.ready = True
+        host.sendall(b'< send 204 2 0F 00 >< send 204 2 00 00 >')   # enable, then disable
+        host.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack('ii', 1, 0))
+        host.close()                                  # gone at once (RST)
+        hub._relay(c_drive, format_frame('184', b'\x27\x06', 1.0))   # a TPDO to the host
+        assert c_host.sock not in hub._clients        # the write failed: dropped
+        drive.settimeout(WAIT_S)
+        got = b''
+        while got.count(b'>') < 2:
+            got += drive.recv(4096)
+        assert got.count(b'< frame 204 ') == 2 and got.endswith(b' 0000 >'), got
+    finally:
+        for s in socks:
+            s.close()
+        hub.stop()

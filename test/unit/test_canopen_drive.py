@@ -16,8 +16,10 @@ import can
 import pytest
 
 from his_control.core.errors import ConfigError, SampleError
-from his_control.io.canopen_drive import CanopenDrive, CanopenDriveConfig
+from his_control.io.canopen_drive import (CanopenDrive, CanopenDriveConfig,
+                                          quiet_socketcand_client)
 from his_control.io.drive import DriveError, DriveFeedback
+from his_control.sim.can_hub import CanHub
 from his_control.sim.cia402_drive import SimDriveIdentity, SimulatedCia402Drive
 
 NODE = 4
@@ -256,6 +258,34 @@ def test_close_is_safe_twice_and_disables(rig: Rig) -> None:
     rig.drive.close()
     with pytest.raises(DriveError, match='not open'):
         rig.drive.set_velocity(1.0, now())
+
+
+def test_the_last_frames_over_socketcand_arrive_though_tpdos_keep_coming() -> None:
+    """Over TCP (socketcand) a socket closed with unread data sends RST, and the server's
+    kernel drops what it had not yet read: the disable at close was lost (a ros2 run Ctrl-C
+    left the drive to its own heartbeat consumer, in quick stop active). The drive's TPDOs
+    every 5 ms make sure data is arriving when the backend closes."""
+    quiet_socketcand_client()
+    with CanHub() as hub:
+        hub.start()
+        sim = SimulatedCia402Drive(
+            can.Bus(interface='socketcand', host='127.0.0.1', port=hub.port, channel='can0'),
+            NODE, counts_per_rev=10000.0).start()
+        try:
+            for attempt in range(10):
+                drive = CanopenDrive(make_config('can0', interface='socketcand',
+                                                 port=hub.port, tpdo_period_ms=5))
+                drive.open(now())
+                drive.enable(now(), WAIT_S)
+                drive.set_velocity(5.0, now())
+                assert sim.wait_until(lambda s: s.commanded_speed_rad_s() > 4.9, WAIT_S)
+                drive.quick_stop(now())
+                drive.disable(now())
+                drive.close()
+                assert sim.wait_until(lambda s: s.state == 'switch_on_disabled', WAIT_S), \
+                    f'attempt {attempt}: {sim.state}'
+        finally:
+            sim.stop()
 
 
 def test_configuration_is_checked() -> None:

@@ -1,0 +1,75 @@
+"""The real ``ros2`` command line for tests: ros2cli and launch built from their Jazzy sources.
+
+PyPI has no ros2cli: ``../shared/ros2-tools`` builds a venv with them (``install.sh``,
+idempotent; ``HIS_ROS2_TOOLS_VENV`` names the venv, default ``~/.cache/his_control/ros2-tools``).
+Without that folder (a machine with a real ROS install) the tests that use it skip, with the
+reason. The CLI runs from that venv; the package's executables from this one (or from a
+colcon workspace built with it), and they meet over DDS on a claimed domain, loopback only.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TOOLS = ROOT.parent / 'shared' / 'ros2-tools'
+VENV = Path(os.environ.get('HIS_ROS2_TOOLS_VENV',
+                           Path.home() / '.cache' / 'his_control' / 'ros2-tools'))
+CLI_TIMEOUT_S = 120.0
+#: A verb that discovers the graph is retried this often on 'Node not found' alone.
+GRAPH_TRIES = 4
+
+
+def tools_venv() -> Path:
+    """The tools venv, built if needed; skips the caller where ros2-tools is absent."""
+    if not (TOOLS / 'install.sh').is_file():
+        pytest.skip(f'{TOOLS} is absent: no ros2 command line to test with (a machine with a '
+                    'ROS 2 install runs the real one by hand)')
+    result = subprocess.run(['bash', str(TOOLS / 'install.sh'), str(VENV)],
+                            capture_output=True, text=True, timeout=1800)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return VENV
+
+
+class Cli:
+    """Runs ``ros2 ...`` from the tools venv on ``domain_id``.
+
+    ``workspace``: a colcon workspace whose ``install/setup.bash`` is sourced first, as on
+    any ROS machine (``AMENT_PREFIX_PATH`` starts at the tools venv: the wheels set none).
+    """
+
+    def __init__(self, domain_id: int, workspace: Path | None = None) -> None:
+        self.workspace = workspace
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
+                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                        AMENT_PREFIX_PATH=str(VENV), PYTHONUNBUFFERED='1')
+        self.env.pop('PYTHONPATH', None)     # the tools venv has its own packages
+
+    def argv(self, *args: str) -> list[str]:
+        """The command line of ``ros2 args...`` (through the workspace's setup, if any)."""
+        ros2 = str(VENV / 'bin' / 'ros2')
+        if self.workspace is None:
+            return [ros2, *args]
+        return ['bash', '-c', 'source "$0/install/setup.bash" && exec "$@"',
+                str(self.workspace), ros2, *args]
+
+    def __call__(self, *args: str,
+                 timeout_s: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(self.argv(*args), env=self.env, capture_output=True, text=True,
+                              timeout=timeout_s)
+
+    def graph(self, verb: str, *args: str) -> subprocess.CompletedProcess[str]:
+        """A verb that discovers the graph: without the daemon, give discovery time.
+
+        On a loaded machine discovery can take longer than the spin time; the verb then
+        refuses before it sends anything ('Node not found'), so that answer alone is retried.
+        """
+        cmd = (verb, *args[:1], '--no-daemon', '--spin-time', '3', *args[1:])
+        for _ in range(GRAPH_TRIES):
+            result = self(*cmd)
+            if 'Node not found' not in result.stdout + result.stderr:
+                break
+        return result
