@@ -38,7 +38,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from his_control.core.units import NS, grid_instant, next_grid_instant
+from his_control.core.units import NS
 from his_control.core.errors import ConfigError, MessageError, SampleError
 from his_control.core.lvdt.checks import LvdtChecker
 from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
@@ -48,6 +48,7 @@ from his_control.core.params import to_flat
 from his_control.core.stamp_gate import StampGate
 from his_control.io.iio import IioReader
 from his_control.io.serial_daq import SerialPortReader
+from his_control.ros.grid_sampler import GridSampler
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, RefusalLog, check_finite, check_frame,
                                   diag_status, ns_to_stamp, stamp_to_ns)
 from his_control.ros.params import ParamBinding
@@ -72,6 +73,7 @@ class LvdtDriverNode(Node):
         self.rate = RateMeter(1.0)
         self.iio: IioReader | None = None
         self.serial: SerialPortReader | None = None
+        self.sampler: GridSampler | None = None
         self._unstamped = 0
         self._reported_state = ''
         # A raw sample stamped ahead of the node clock is refused before the checks: taken,
@@ -90,15 +92,12 @@ class LvdtDriverNode(Node):
         elif p.backend == 'iio':
             self.iio = IioReader(p.iio.device_dir, p.iio.channel)
             self.source = f'iio {self.iio.source}'
-            # Sampled on the clock's grid of periods and stamped with the grid instant, as a
-            # clocked acquisition is: the two LVDT drivers then stamp the same instants (their
-            # reads fall within scheduling jitter of it) and the estimator pairs them; free
-            # running timers would each keep the phase of their start.
-            self._period_ns = int(round(NS / p.sample_rate_hz))
-            self._last_instant = 0
-            self._late_reads = 0
-            delay_ns = next_grid_instant(self._now_ns(), self._period_ns) - self._now_ns()
-            self._starter = self.create_timer(delay_ns / NS, self._start_iio)
+            # Sampled on the clock's grid, stamped with the grid instant (GridSampler): the
+            # two LVDT drivers stamp the same instants and the estimator pairs them.
+            iio = self.iio
+            self.sampler = GridSampler(
+                self, int(round(NS / p.sample_rate_hz)),
+                lambda instant, now: self._on_iio(iio, instant, now))
         else:
             self.serial = SerialPortReader(p.serial.port, p.serial.baud_rate,
                                            p.serial.line_format,
@@ -147,27 +146,13 @@ class LvdtDriverNode(Node):
             return
         self._take(volts, stamp, rx)
 
-    def _start_iio(self) -> None:
-        """At a grid instant: the periodic reads start from here, then this first read."""
-        self.destroy_timer(self._starter)
-        assert self.iio is not None
-        self.create_timer(self._period_ns / NS, partial(self._on_iio, self.iio))
-        self._on_iio(self.iio)
-
-    def _on_iio(self, reader: IioReader) -> None:
-        now = self._now_ns()
-        instant = grid_instant(now, self._period_ns)
-        if instant <= self._last_instant:
-            # Late by more than half a period: its instant was read already (counted).
-            self._late_reads += 1
-            return
+    def _on_iio(self, reader: IioReader, instant: int, now: int) -> None:
         try:
             volts = reader.read_volts()
         except SampleError as exc:
             # No reading: if it persists the dropout check reports it.
             self.get_logger().warning(str(exc), throttle_duration_sec=1.0)
             return
-        self._last_instant = instant
         self._take(volts, instant, now)
 
     def _on_serial(self, reader: SerialPortReader) -> None:
@@ -253,7 +238,7 @@ class LvdtDriverNode(Node):
             values['malformed_messages'] = self._refusals.malformed
         if self.iio is not None:
             values['iio_read_errors'] = self.iio.read_errors
-            values['iio_late_reads'] = self._late_reads
+            values['iio_late_reads'] = self.sampler.late_reads if self.sampler else 0
         if self.serial is not None:
             values['serial_lines'] = self.serial.parser.lines
             values['serial_garbage_lines'] = self.serial.parser.garbage

@@ -6,9 +6,10 @@ works), calibrates them (``p = pa_per_v (v - offset_v)``), checks every reading
 transducer's range, spike, stuck, dropout, recovery after ``recovery_samples`` sane readings)
 and publishes ``his/pressure/p1`` and ``his/pressure/p2`` (sensor_msgs/FluidPressure, Pa,
 frames ``his_circuit_p1`` / ``his_circuit_p2``, variance ``noise_std_pa``^2, stamped at the
-reading), as ``sim_rig`` publishes them on the simulated rig without devices. A faulted
-channel publishes nothing. ``/diagnostics`` (``pressure_sensors: p1``, ``pressure_sensors:
-p2``) once a second on the steady clock and at once when a channel's state changes.
+grid instant of the read, as the LVDT drivers are: :class:`GridSampler`), as ``sim_rig``
+publishes them on the simulated rig without devices. A faulted channel publishes nothing.
+``/diagnostics`` (``pressure_sensors: p1``, ``pressure_sensors: p2``) once a second on the
+steady clock and at once when a channel's state changes.
 
 A channel that cannot be opened (no folder, no channel file yet) is opened again at each
 sample and reported ``unreadable`` meanwhile: the node never exits for a missing device.
@@ -28,7 +29,9 @@ from his_control.core.pressure import (CIRCUITS, FRAMES, PressureSensorsParams, 
                                        pressure_checker, reconfigure)
 from his_control.core.sample_checks import RateMeter, SampleChecker, sensor_values, \
     summary_level
+from his_control.core.units import NS
 from his_control.io.iio import IioReader
+from his_control.ros.grid_sampler import GridSampler
 from his_control.ros.msgs import STATE_QOS, STREAM_QOS, diag_status, ns_to_stamp
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
@@ -85,7 +88,7 @@ class PressureSensorsNode(Node):
         now = self._now_ns()
         self.channels = {name: PressureChannel(self, name, now) for name in CIRCUITS}
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
-        self.create_timer(1.0 / p.sample_rate_hz, self._on_sample)
+        self.sampler = GridSampler(self, int(round(NS / p.sample_rate_hz)), self._on_sample)
         # A few polls per timeout: a dropout is seen at most a quarter timeout late.
         self.create_timer(min(0.05, max(0.005, p.dropout_timeout_s / 4.0)), self._on_poll)
         # On the steady clock: /diagnostics never goes silent, in sim time before any /clock.
@@ -111,10 +114,9 @@ class PressureSensorsNode(Node):
         self._after_reading()
 
     # --- sampling -------------------------------------------------------------------------
-    def _on_sample(self) -> None:
+    def _on_sample(self, instant: int, now: int) -> None:
         p = self.binding.value
         for ch in self.channels.values():
-            now = self._now_ns()
             try:
                 volts = ch.read(p.iio.device_dir)
             except SampleError as exc:
@@ -125,7 +127,7 @@ class PressureSensorsNode(Node):
             verdict = ch.checker.update(volts, now)
             if verdict.value is not None:
                 msg = FluidPressure(fluid_pressure=verdict.value, variance=p.variance_pa2)
-                msg.header.stamp = ns_to_stamp(now)
+                msg.header.stamp = ns_to_stamp(instant)
                 msg.header.frame_id = ch.frame_id
                 ch.pub.publish(msg)
         self._after_reading()
@@ -163,7 +165,7 @@ class PressureSensorsNode(Node):
             level, message = summary_level(chk, lambda fault: fault_text(fault, p, problem))
             values = sensor_values(chk, ch.rate.rate_hz(self._now_ns()), 'pa')
             values.update({'channel': ch.channel, 'iio_read_errors': ch.read_errors,
-                           'frame_id': ch.frame_id})
+                           'late_reads': self.sampler.late_reads, 'frame_id': ch.frame_id})
             out.append(diag_status(STATUS_NAMES[ch.name], ch.source, _LEVELS[level], message,
                                    values))
         return out

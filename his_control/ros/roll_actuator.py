@@ -9,7 +9,8 @@ order, unstamped: refused and counted, never written), an e-stop latch (``actuat
 std_msgs/Bool, ``~/estop``; cleared by ``~/reset_estop``). Publishes the load cell's moment
 (an IIO ADC channel, ``nm_per_v``, ``offset_v``; checked as every sensor is) on
 ``disturbance/measured`` as sensor_msgs/JointState, joint ``roll_actuator``, effort in N·m,
-stamped at the reading: what ``fvi_sweep`` takes with ``input_source: joint_state``,
+stamped at the grid instant of its read (:class:`GridSampler`: the instants the LVDT
+drivers stamp): what ``fvi_sweep`` takes with ``input_source: joint_state``,
 ``input_topic: disturbance/measured``. ``/diagnostics``: ``roll_actuator: actuator`` and
 ``roll_actuator: load_cell``, once a second on the steady clock.
 
@@ -46,8 +47,10 @@ from his_control.core.roll_actuator import (MomentDecision, MomentGuard, RollAct
                                             load_cell_fault_text, ramp_to_zero)
 from his_control.core.sample_checks import (RateMeter, SampleChecker, sensor_values,
                                             summary_level)
+from his_control.core.units import NS
 from his_control.io.iio import IioReader
 from his_control.io.iio_out import EnableLine, IioDacWriter
+from his_control.ros.grid_sampler import GridSampler
 from his_control.ros.lifecycle import OutputNode
 from his_control.ros.msgs import (STATE_QOS, STREAM_QOS, RefusalLog, diag_status, joint_state,
                                   ns_to_stamp, stamp_to_ns, torque_x)
@@ -86,6 +89,7 @@ class RollActuatorNode(OutputNode):
         self.written_v: float | None = None
         self.writes = 0
         self._timers: list[Timer] = []
+        self._sampler: GridSampler | None = None
         self._refusals = RefusalLog(self.get_logger())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pub_measured = self.create_publisher(JointState, 'disturbance/measured',
@@ -124,7 +128,8 @@ class RollActuatorNode(OutputNode):
                                               clock=self._steady))
         if self.load_cell is not None:
             lc = p.load_cell
-            self._timers.append(self.create_timer(1.0 / lc.sample_rate_hz, self._on_sample))
+            self._sampler = GridSampler(self, int(round(NS / lc.sample_rate_hz)),
+                                        self._on_sample)
             self._timers.append(self.create_timer(
                 min(0.05, max(0.005, lc.dropout_timeout_s / 4.0)), self._on_poll))
         self.get_logger().info(f'configured: DAC {self.dac.source if self.dac else "?"}, '
@@ -206,6 +211,9 @@ class RollActuatorNode(OutputNode):
         for timer in self._timers:
             self.destroy_timer(timer)
         self._timers = []
+        if self._sampler is not None:
+            self._sampler.destroy()
+            self._sampler = None
         self.dac = None
         self.enable = None
         self.load_cell = None
@@ -286,12 +294,11 @@ class RollActuatorNode(OutputNode):
         return res
 
     # --- the load cell --------------------------------------------------------------------
-    def _on_sample(self) -> None:
+    def _on_sample(self, instant: int, now: int) -> None:
         reader, checker = self.load_cell, self.checker
         if reader is None or checker is None:
             return
         before = checker.state
-        now = self._now_ns()
         try:
             volts = reader.read_volts()
         except SampleError as exc:
@@ -301,7 +308,8 @@ class RollActuatorNode(OutputNode):
             self.rate.add(now)
             verdict = checker.update(volts, now)
             if verdict.value is not None:
-                self.pub_measured.publish(joint_state(now, [JOINT], [], [], [verdict.value]))
+                self.pub_measured.publish(joint_state(instant, [JOINT], [], [],
+                                                      [verdict.value]))
         self._cell_changed(before)
 
     def _on_poll(self) -> None:
@@ -385,7 +393,8 @@ class RollActuatorNode(OutputNode):
         level, message = summary_level(
             checker, lambda fault: load_cell_fault_text(fault, lc, checker.last_problem))
         values = sensor_values(checker, self.rate.rate_hz(self._now_ns()), 'nm')
-        values.update({'channel': lc.channel, 'iio_read_errors': self.cell_read_errors})
+        values.update({'channel': lc.channel, 'iio_read_errors': self.cell_read_errors,
+                       'late_reads': self._sampler.late_reads if self._sampler else 0})
         return diag_status(LOAD_CELL_STATUS, self.load_cell.source,
                            {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
                             'ERROR': DiagnosticStatus.ERROR}[level], message, values)

@@ -112,6 +112,9 @@ def test_values_units_and_every_fault(ros_context: Any, executor: Any, tmp_path:
                    for m in msgs)
         stamps = [stamp_to_ns(m.header.stamp) for m in msgs]
         assert stamps == sorted(stamps) and stamps[0] > 0
+        # The grid's instants (GridSampler), each once: the LVDT drivers' instants.
+        period = int(1e9 / 100.0)                          # its sample_rate_hz
+        assert all(s % period == 0 for s in stamps) and len(set(stamps)) == len(stamps)
     assert spin_rig(executor, rig, lambda: probe.status(
         'p1', lambda s: s.level == DiagnosticStatus.OK and s.message == 'ok') is not None)
 

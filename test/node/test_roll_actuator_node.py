@@ -262,6 +262,8 @@ def test_the_load_cell(ros_context: Any, executor: Any, tmp_path: Path) -> None:
         assert len(msg.position) == 0 and len(msg.velocity) == 0
     stamps = [stamp_to_ns(m.header.stamp) for m in probe.measured]
     assert stamps == sorted(stamps) and stamps[0] > 0
+    # Stamped at the instants of its 100 Hz grid, as the LVDT drivers are (GridSampler), once.
+    assert all(s % 10_000_000 == 0 for s in stamps) and len(set(stamps)) == len(stamps)
     assert spin_until(executor, lambda: probe.status('load_cell', lambda s: s.level ==
                       DiagnosticStatus.OK and s.message == 'ok') is not None, 5.0)
 
