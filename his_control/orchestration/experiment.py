@@ -24,7 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 import rclpy
@@ -172,8 +172,10 @@ def start_estimator(graph: Graph, rtf: float, model_file: str | None) -> None:
 
 
 def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: float,
-            num_order: int, den_order: int) -> Path:
-    """One multisine sweep with ``fvi_sweep`` (its own process); its result folder."""
+            num_order: int, den_order: int,
+            params: Mapping[str, object] | None = None) -> Path:
+    """One multisine sweep with ``fvi_sweep`` (its own process); its result folder.
+    ``params``: more of its parameters (e.g. the measured moment's topic on the real rig)."""
     op.fvi.clear()
     proc = start_node(op.graph, 'fvi_sweep', params={
         'use_sim_time': rtf != 1.0, 'autostart': True, 'excitation': 'multisine',
@@ -181,7 +183,7 @@ def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: 
         'measure_periods': args.fvi_periods, 'settle_min_s': args.fvi_settle,
         'input_source': 'joint_state', 'model_units': 'paper', 'output_dir': str(out),
         'reference_model': 'models/paper_t0.yaml', 'fit.num_order': num_order,
-        'fit.den_order': den_order})
+        'fit.den_order': den_order, **(params or {})})
     last = [0.0]
 
     def finished() -> bool:

@@ -15,12 +15,15 @@ does it (clear, ``~/fault_reset`` or deactivate, activate).
 """
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import time
+from pathlib import Path
 from typing import Any, Iterator
 
 
+import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
@@ -36,7 +39,8 @@ from his_control.orchestration.description import (HARDWARE_LOOP, SIM_TIME,  # n
                                                    driver_params, free_tcp_port,
                                                    lockstep_rig, rig_devices, start_loop,
                                                    start_node)
-from his_control.orchestration.experiment import RUNS, Operator, run_drop  # noqa: E402
+from his_control.core.model_io import load_model  # noqa: E402
+from his_control.orchestration.experiment import RUNS, Operator, run_drop, run_fvi  # noqa: E402
 from his_control.orchestration.graph import Graph  # noqa: E402
 from his_control.orchestration.harness import RigClock  # noqa: E402
 from his_control.core.units import NS, stamp_ns  # noqa: E402
@@ -55,6 +59,12 @@ SINGLE = {'executor': 'single'}
 ERROR = 2
 #: motor_drive's parameters in this graph (for a restart after a kill).
 MOTOR_DRIVE: dict[str, object] = {}
+#: The graph's simulated IIO device folder and a scratch folder (set by the fixture).
+PLACES: dict[str, Path] = {}
+#: The open loop the topic path's short main job identifies (deg per kN*m; the same sweep:
+#: 10 multisine lines from 0.5 Hz, 3 s settling, 2 periods): (-96.98 s + 10634) /
+#: (s^2 + 1.542 s + 176.67), against the paper's (-97.64 s + 10630) / (s^2 + 1.547 s + 176.7).
+SWEEP = argparse.Namespace(fvi_lines=10, fvi_fmin=0.5, fvi_periods=2, fvi_settle=3.0)
 #: Consecutive rig samples at exactly zero applied speed that count as "the motor stopped".
 HOLD = 20
 
@@ -81,6 +91,7 @@ def hardware_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[O
                         lambda: op is not None and op.value('sim_rig: rig', 'can_port') ==
                         str(port), 60.0)
                 drivers = driver_params(iio / 'iio:device0', port, lockstep=True)
+                PLACES.update(device=iio / 'iio:device0', scratch=tmp_path)
                 start_loop(graph, common={**SIM_TIME, **SINGLE}, names=HARDWARE_LOOP[1:],
                            params={**drivers,
                                    'lqr_controller': {'autostart': True, 'mode': 'passive'}})
@@ -130,6 +141,40 @@ def test_drop_tests_through_the_hardware_path(hardware_graph: tuple[Operator, An
         assert active.metrics.settling_time_s < 0.8 * passive.settling_time_s
         assert active.max_travel_m > 0.0
         assert active.estimate_rms_error_rad < 2e-3
+    graph.check_alive()
+
+
+def test_fvi_through_the_roll_actuator_and_its_load_cell(
+        hardware_graph: tuple[Operator, Any]) -> None:
+    """The open-loop FVI as on the rig: ``fvi_sweep``'s moment -> ``roll_actuator`` -> its
+    IIO DAC -> the rig's physics -> the load cell on an IIO ADC -> ``roll_actuator``'s
+    ``disturbance/measured`` (the sweep's measured input) and the LVDTs -> estimator ->
+    ``roll/measured``. The DAC is refreshed at 200 Hz of wall time while the rig runs up to
+    4 x real time, so the moment is a staircase; the sweep works on the measured moment, so
+    the identified model is the topic path's (which used the moment the rig applied)."""
+    op, graph = hardware_graph
+    device = str(PLACES['device'])
+    actuator = start_node(graph, 'roll_actuator', params={
+        **SIM_TIME, **SINGLE, 'autostart': True, 'dac.device_dir': device,
+        'load_cell.device_dir': device})
+    try:
+        op.wait('roll_actuator active, its load cell read', lambda: op.value(
+            'roll_actuator: load_cell', 'state') == 'ok' and op.value(
+            'roll_actuator: actuator', 'lifecycle_state') == 'active', 60.0,
+            progress=op.rig_time_ns)
+        folder = run_fvi(op, 'hardware open-loop', PLACES['scratch'] / 'fvi', SWEEP, RTF, 1, 2,
+                         params={**SINGLE, 'input_topic': 'disturbance/measured',
+                                 'input_joint': 'roll_actuator'})
+    finally:
+        graph.stop_node(actuator)
+    tf = load_model(folder / 'model.yaml').tf
+    num, den = np.asarray(tf.num) / tf.den[0], np.asarray(tf.den) / tf.den[0]
+    print(f'\nhardware path, open-loop FVI: ({num[0]:.2f} s + {num[1]:.0f}) / '
+          f'(s^2 + {den[1]:.3f} s + {den[2]:.2f})')
+    # As tight as the main job's short run on the topic path (tests/e2e/test_experiment).
+    assert abs(den[2] / 176.7 - 1) < 0.01 and abs(num[-1] / 10630.0 - 1) < 0.02
+    assert abs(den[1] / 1.547 - 1) < 0.1 and abs(num[0] / -97.64 - 1) < 0.15
+    assert op.value('motor_drive: drive', 'faults') == '0'
     graph.check_alive()
 
 
