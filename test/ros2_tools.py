@@ -8,6 +8,7 @@ colcon workspace built with it), and they meet over DDS on a claimed domain, loo
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import subprocess
 from pathlib import Path
@@ -28,8 +29,12 @@ def tools_venv() -> Path:
     if not (TOOLS / 'install.sh').is_file():
         pytest.skip(f'{TOOLS} is absent: no ros2 command line to test with (a machine with a '
                     'ROS 2 install runs the real one by hand)')
-    result = subprocess.run(['bash', str(TOOLS / 'install.sh'), str(VENV)],
-                            capture_output=True, text=True, timeout=1800)
+    # One install at a time: two test sessions (or workers) would build the venv together.
+    VENV.parent.mkdir(parents=True, exist_ok=True)
+    with open(VENV.parent / f'.{VENV.name}.lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        result = subprocess.run(['bash', str(TOOLS / 'install.sh'), str(VENV)],
+                                capture_output=True, text=True, timeout=1800)
     assert result.returncode == 0, result.stdout + result.stderr
     return VENV
 
