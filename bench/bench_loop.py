@@ -69,6 +69,8 @@ VARIANTS = ('baseline', 'baseline-events', 'before', 'after-single', 'after', 'c
 #: The simulated drive (node 1): its RPDO1 COB-ID and velocity units (counts/s at 4096
 #: counts per revolution: config/motor_drive.yaml, config/sim_rig.yaml devices).
 RPDO1 = 0x201
+#: The warm-up fails when no new traced command comes for this long (s).
+STALL_S = 90.0
 UNITS_PER_RAD_S = 4096.0 / (2.0 * np.pi)
 #: The CAN hub port of each hardware graph (its rig chose it).
 _CAN_PORT: dict[int, int] = {}
@@ -237,10 +239,16 @@ def measure(variant: str, rate: float, seconds: float, work: Path,
             if variant == 'hardware':
                 sniffer = _sniff(_CAN_PORT[id(graph)], probe)
                 probe.sniffing = True
-            deadline = time.monotonic() + 60.0
-            while len(probe.source) < rate * 2:       # two seconds of traced commands
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f'{variant} at {rate:g} Hz: no traced commands')
+            # Warm-up: two seconds' worth of traced commands. A graph on a loaded machine
+            # may take long to get there; it fails only when no new traced command comes
+            # for STALL_S (a start-up or a loop that stands still).
+            seen, stall_end = 0, time.monotonic() + STALL_S
+            while len(probe.source) < rate * 2:
+                if len(probe.source) > seen:
+                    seen, stall_end = len(probe.source), time.monotonic() + STALL_S
+                if time.monotonic() > stall_end:
+                    raise RuntimeError(f'{variant} at {rate:g} Hz: no new traced command for '
+                                       f'{STALL_S:g} s ({seen} so far)')
                 _check(graph)
                 spin_for(0.1)
             spin_for(1.0)
