@@ -100,6 +100,7 @@ class SimRigNode(Node):
         # newest command is in force, and a flood on either topic costs a bounded intake.
         self._inputs = PolledInputs(self)
         self._pace_ns: int | None = None
+        self._load_cell_ns: int | None = None
         if self.devices is None:
             self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_command)
             self._inputs.add(WrenchStamped, 'disturbance/roll_moment', STATE_QOS,
@@ -108,6 +109,11 @@ class SimRigNode(Node):
             # Lock step on devices: the rig paces itself on the controller's commands (their
             # stamps only; what moves the motor is the drive's target).
             self._inputs.add(JointState, 'actuator/speed_cmd', STATE_QOS, self._on_pace)
+            # And, while roll_actuator reads the load cell (FVI on the hardware path), on
+            # its readings: a reader the rig did not wait for would read late, skip samples
+            # or stamp one sample's moment with another's instant on a loaded machine.
+            self._inputs.add(JointState, 'disturbance/measured', STREAM_QOS,
+                             self._on_load_cell)
         self.create_service(Trigger, '~/drop_test', self._on_drop_test)
         self.create_service(Trigger, '~/reset', self._on_reset)
 
@@ -242,6 +248,12 @@ class SimRigNode(Node):
         if self._pace_ns is None or stamp > self._pace_ns:
             self._pace_ns = stamp
 
+    def _on_load_cell(self, msg: JointState) -> None:
+        """Devices in lock step: note the newest load cell reading's stamp (never applied)."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self._load_cell_ns is None or stamp > self._load_cell_ns:
+            self._load_cell_ns = stamp
+
     def _on_disturbance(self, msg: WrenchStamped) -> None:
         try:
             moment = torque_x(msg, 'roll_actuator')
@@ -327,10 +339,15 @@ class SimRigNode(Node):
         if self._published == 0:
             return True
         if self.devices is not None:
-            commanded = self._pace_ns is not None and self._pace_ns >= self.rig.t_ns
+            t = self.rig.t_ns
+            commanded = self._pace_ns is not None and self._pace_ns >= t
             taken = self.devices.commands_received() > self._rpdos_at_step or \
                 self.devices.drive.state != 'operation_enabled'
-            if commanded and taken:
+            # A load cell stream (one reading a sample): wait for this sample's reading too;
+            # a stream that stops costs one timeout, then the rig paces on the commands.
+            cell = self._load_cell_ns
+            read = cell is None or cell >= t or cell < t - self._publish_ns
+            if commanded and taken and read:
                 return True
             if self._wall.now().nanoseconds - self._waiting_since > \
                     p.lockstep_timeout_s * NS:

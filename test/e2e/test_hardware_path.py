@@ -153,6 +153,10 @@ def test_fvi_through_the_roll_actuator_and_its_load_cell(
     4 x real time, so the moment is a staircase; the sweep works on the measured moment, so
     the identified model is the topic path's (which used the moment the rig applied)."""
     op, graph = hardware_graph
+    # The open loop: the controller passive, the rig back at rest (a drop test before may
+    # have left it dropped, under the aggressive preset).
+    op.set_params('lqr_controller', {'mode': 'passive'})
+    op.trigger(op.reset)
     device = str(PLACES['device'])
     actuator = start_node(graph, 'roll_actuator', params={
         **SIM_TIME, **SINGLE, 'autostart': True, 'dac.device_dir': device,

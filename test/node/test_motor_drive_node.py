@@ -47,7 +47,7 @@ FAILURE = TransitionCallbackReturn.FAILURE
 #: Supervision timeouts long enough that a stall of this (loaded) process is not a fault.
 CANOPEN = dict(interface='virtual', node_id=NODE, counts_per_rev=COUNTS,
                heartbeat_period_ms=50, heartbeat_timeout_s=2.0, tpdo_period_ms=10,
-               pdo_timeout_s=2.0, sdo_timeout_s=0.5)
+               pdo_timeout_s=2.0, sdo_timeout_s=0.5, host_heartbeat_timeout_ms=2000)
 
 
 class Bench:

@@ -35,7 +35,10 @@ def make_config(channel: str, **overrides: object) -> CanopenDriveConfig:
     values: dict[str, object] = dict(
         interface='virtual', channel=channel, node_id=NODE, counts_per_rev=10000.0,
         heartbeat_period_ms=50, heartbeat_timeout_s=0.5, tpdo_period_ms=20,
-        pdo_timeout_s=0.5, sdo_timeout_s=0.5)
+        pdo_timeout_s=0.5, sdo_timeout_s=0.5,
+        # The host's heartbeat at the drive (both in this process): long, so that a stall of
+        # a loaded test process is no fault (test_drive_heartbeat tests the short default).
+        host_heartbeat_timeout_ms=2000)
     values.update(overrides)
     return CanopenDriveConfig.from_mapping(values)
 
