@@ -195,12 +195,25 @@ def _call_again_if_lost(cli: Cli, *args: str) -> subprocess.CompletedProcess[str
     return cli('service', 'call', *args)
 
 
-def _change_state(cli: Cli, node: str, transition_id: int, repeatable: bool = True) -> str:
-    """The change_state answer; ``repeatable`` when the request is one the node must refuse
-    (asked again if the answer was lost); a transition that may take place is asked once."""
+def _change_state(cli: Cli, node: str, transition_id: int, target: str | None = None) -> str:
+    """The change_state answer. A request the node must refuse (``target`` None) is asked
+    again if the answer was lost. A transition that may take place (to ``target``) is not
+    blindly repeated: when its answer is lost (rmw_fastrtps#467, above) the node's state says
+    whether it took place; only if it did not is the request sent again."""
     args = (f'{node}/change_state', 'lifecycle_msgs/srv/ChangeState',
             f'{{transition: {{id: {transition_id}}}}}')
-    result = _call_again_if_lost(cli, *args) if repeatable else cli('service', 'call', *args)
+    if target is None:
+        result = _call_again_if_lost(cli, *args)
+    else:
+        for _ in range(ros2_tools.GRAPH_TRIES - 1):
+            try:
+                result = cli('service', 'call', *args, timeout_s=CALL_TRY_S)
+                break
+            except subprocess.TimeoutExpired:
+                if _state(cli, node) == target:
+                    return f'success=True (the answer was lost; {node} is {target})'
+        else:
+            result = cli('service', 'call', *args)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
 
@@ -227,5 +240,5 @@ def test_invalid_lifecycle_requests_answer_false_and_the_node_lives(running: Cli
     assert 'success=False' in _change_state(running, node, 1)       # configure, active
     assert 'success=False' in _change_state(running, node, 10)      # an intermediate id
     assert _state(running, node) == 'active'
-    assert 'success=True' in _change_state(running, node, 4, repeatable=False)  # deactivate
+    assert 'success=True' in _change_state(running, node, 4, 'inactive')  # deactivate
     assert _state(running, node) == 'inactive'
