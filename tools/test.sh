@@ -3,7 +3,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/setup.sh
-# Two workers, one per core, each taking whole files (a module's graph stays on one worker):
-# most tests wait on other processes, so a serial run keeps about one core busy (30 min of
-# CPU in 30 min of wall time; 19 min with two workers).
-exec .venv/bin/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile "$@" test
+# One process. `bash tools/test.sh -n 2 --dist loadfile` runs two pytest-xdist workers (about
+# 19-22 min instead of 30 here), but under that doubled load some tests still failed (see
+# doc/development.md): not the default until they pass there every time.
+exec .venv/bin/python -m pytest -q -p no:cacheprovider "$@" test
