@@ -243,11 +243,17 @@ class CanHub:
             self._drop(client, 'disconnected' + (f' mid-message ({rest[:40]!r} discarded)'
                                                  if rest else ''), error=bool(rest))
             return
+        self._take(client, data)
+
+    def _take(self, client: _Client, data: bytes) -> bool:
+        """Parse and relay what a client sent; False when its input got it dropped."""
         client.inbuf += data
         try:
             self._parse(client)
         except ClientDropped as exc:
             self._drop(client, str(exc), error=True)
+            return False
+        return True
 
     def _read_rest(self, client: _Client) -> None:
         """What a client sent before it went away, relayed before it is dropped.
@@ -261,13 +267,7 @@ class CanHub:
                 data = client.sock.recv(4096)
             except OSError:             # nothing more (would block), or reset with nothing
                 return
-            if not data:
-                return
-            client.inbuf += data
-            try:
-                self._parse(client)
-            except ClientDropped as exc:
-                self._drop(client, str(exc), error=True)
+            if not data or not self._take(client, data):
                 return
 
     def _parse(self, client: _Client) -> None:
