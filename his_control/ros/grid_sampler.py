@@ -31,7 +31,6 @@ class GridSampler:
         now = self._now_ns()
         self._timer: Timer | None = node.create_timer(
             (next_grid_instant(now, self.period_ns) - now) / NS, self._start)
-        self._started = False
 
     def _now_ns(self) -> int:
         return self._node.get_clock().now().nanoseconds
@@ -41,7 +40,6 @@ class GridSampler:
         if self._timer is not None:
             self._node.destroy_timer(self._timer)
         self._timer = self._node.create_timer(self.period_ns / NS, self._tick)
-        self._started = True
         self._tick()
 
     def _tick(self) -> None:
