@@ -23,7 +23,8 @@ The rig does not move until the node is activated (``configure`` then ``activate
 
 Progress: ``fvi/progress`` (diagnostic_msgs/DiagnosticStatus, STATE_QOS) on every event and
 once a second: ``level`` OK / WARN / ERROR, ``message`` the text logged, ``values`` state,
-step, steps, frequency_hz, amplitude_nm, time_left_s, points, peak_roll_deg, reason, output.
+step, steps, frequency_hz, amplitude_nm, time_left_s, points, peak_roll_deg, reason, output,
+plan_start_ns and plan (the excitation that ran, JSON: ``core.fvi.plan_to_json``).
 """
 from __future__ import annotations
 
@@ -46,7 +47,8 @@ from std_srvs.srv import Trigger
 
 from his_control.analysis.fvi_report import Results, write_results
 from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
-from his_control.core.fvi import FviEvent, FviParams, FviSession, build_plan, check_plan
+from his_control.core.fvi import (FviEvent, FviParams, FviSession, build_plan, check_plan,
+                                  plan_to_json)
 from his_control.core.model_io import PlantModel, load_model
 from his_control.core.params import param
 from his_control.core.stamp_gate import StampGate
@@ -124,6 +126,7 @@ class FviSweepNode(ManagedNode):
         # reason) instead of leaving an idle node that fails later.
         check_configuration(self.binding.value)
         self.session: FviSession | None = None
+        self._plan_cache: tuple[object, str] = (None, '')
         self.results: Results | None = None
         self.reference: PlantModel | None = None
         self._pub_moment: LifecyclePublisher | None = None
@@ -400,6 +403,12 @@ class FviSweepNode(ManagedNode):
         arr.status.append(status)
         self.pub_diag.publish(arr)
 
+    def _plan_text(self, s: FviSession) -> str:
+        """The session's plan as JSON, made again only when the plan is another object."""
+        if self._plan_cache[0] is not s.plan:
+            self._plan_cache = (s.plan, plan_to_json(s.plan))
+        return self._plan_cache[1]
+
     def _publish_progress(self) -> None:
         s = self.session
         if s is None:
@@ -414,7 +423,11 @@ class FviSweepNode(ManagedNode):
             'reason': pr.reason, 'malformed_messages': self._refusals.malformed,
             'stamps_refused_future': self._gate.counts['future'],
             'model_refused': self.results.refused if self.results is not None else '',
-            'output': str(self.results.folder) if self.results is not None else ''}
+            'output': str(self.results.folder) if self.results is not None else '',
+            # What ran, for an offline analysis of a recording (his_control.analysis.fvi_bag):
+            # the plan and the instant it started on the node clock (ns; empty before).
+            'plan_start_ns': '' if s.plan_start_ns is None else str(s.plan_start_ns),
+            'plan': self._plan_text(s)}
         status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)
         self._publish_status(status)
 

@@ -505,3 +505,27 @@ def test_session_refuses_a_second_start() -> None:
     s.start(NS)
     with pytest.raises(ConfigError, match='cannot start'):
         s.start(2 * NS)
+
+
+@pytest.mark.parametrize('excitation', ['stepped', 'multisine'])
+def test_a_plan_goes_through_json_unchanged(excitation: str) -> None:
+    from his_control.core.fvi import plan_from_json, plan_to_json
+    plan = build_plan(FviParams(excitation=excitation, count=12))
+    assert plan_from_json(plan_to_json(plan)) == plan
+
+
+@pytest.mark.parametrize('text, why', [
+    ('', 'not an excitation plan'),
+    ('{"kind": "stepped", "sample_rate_hz": 200, "segments": []}', 'no segments'),
+    ('{"kind": "stepped", "sample_rate_hz": 200, "segments": [[0, "sine"]]}', '2 fields'),
+    ('{"kind": "stepped", "sample_rate_hz": 200, "segments": '
+     '[[0, "sine", [1.0], [5.0], [0.0], 1.0, 4, 800, 0, 10, 5, 3, 20]]}', 'out of order'),
+    ('{"kind": "stepped", "sample_rate_hz": 200, "segments": '
+     '[[0, "sine", [1.0, 2.0], [5.0], [0.0], 1.0, 4, 800, 0, 10, 5, 30, 40]]}', 'do not match'),
+    ('{"kind": "stepped", "sample_rate_hz": -1, "segments": '
+     '[[0, "sine", [1.0], [5.0], [0.0], 1.0, 4, 800, 0, 10, 5, 30, 40]]}', 'no sample rate'),
+])
+def test_a_damaged_plan_is_refused_with_the_reason(text: str, why: str) -> None:
+    from his_control.core.fvi import plan_from_json
+    with pytest.raises(ConfigError, match=why):
+        plan_from_json(text)

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from his_control.core.fvi.excitation import (ExcitationPlan, Segment, build_plan,
                                              check_plan, log_harmonics, multisine_lines,
-                                             multisine_phases, multisine_plan, stepped_plan)
+                                             multisine_phases, multisine_plan, plan_from_json,
+                                             plan_to_json, stepped_plan)
 from his_control.core.fvi.params import (EXCITATIONS, INPUT_SAMPLINGS, INPUT_SOURCES,
                                          MODEL_UNITS, UNITS, FviParams)
 from his_control.core.fvi.phasors import (FrfPoint, LinePhasors, Signal, estimate_segment,
@@ -22,4 +23,5 @@ __all__ = ['EXCITATIONS', 'INPUT_SAMPLINGS', 'INPUT_SOURCES', 'MODEL_UNITS', 'UN
            'ExcitationPlan', 'FrfPoint', 'FviEvent', 'FviParams', 'FviProgress', 'FviSession',
            'LinePhasors', 'Segment', 'Signal', 'build_plan', 'check_plan', 'estimate_segment',
            'held_phasors', 'log_harmonics', 'multisine_lines', 'multisine_phases',
-           'multisine_plan', 'sampled_phasors', 'stepped_plan']
+           'multisine_plan', 'plan_from_json', 'plan_to_json', 'sampled_phasors',
+           'stepped_plan']

@@ -15,6 +15,7 @@ with ``t_w`` the window start and ``e`` the envelope (0 -> 1 -> 0).
 """
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -230,3 +231,48 @@ def build_plan(params: FviParams) -> ExcitationPlan:
     if params.excitation == 'multisine':
         return multisine_plan(params)
     return stepped_plan(params)
+
+
+#: The fields of a segment in :func:`plan_to_json`, in order.
+_SEGMENT_FIELDS = ('index', 'kind', 'lines_hz', 'amplitudes_nm', 'phases_rad', 'base_hz',
+                   'periods', 'samples', 'start_ns', 'ramp_ns', 'window_start_ns',
+                   'window_end_ns', 'end_ns')
+
+
+def plan_to_json(plan: ExcitationPlan) -> str:
+    """The plan as compact JSON (floats round-trip exactly): what a sweep ran, for a recorder."""
+    return json.dumps({'kind': plan.kind, 'sample_rate_hz': plan.sample_rate_hz,
+                       'segments': [[getattr(s, k) for k in _SEGMENT_FIELDS]
+                                    for s in plan.segments]}, separators=(',', ':'))
+
+
+def plan_from_json(text: str) -> ExcitationPlan:
+    """The plan :func:`plan_to_json` wrote; ConfigError, with the reason, for anything else."""
+    try:
+        d = json.loads(text)
+        segments = []
+        for row in d['segments']:
+            if len(row) != len(_SEGMENT_FIELDS):
+                raise ValueError(f'a segment has {len(row)} fields, not '
+                                 f'{len(_SEGMENT_FIELDS)}')
+            f = dict(zip(_SEGMENT_FIELDS, row))
+            lines = tuple(float(x) for x in f['lines_hz'])
+            amps = tuple(float(x) for x in f['amplitudes_nm'])
+            phases = tuple(float(x) for x in f['phases_rad'])
+            times = [int(f[k]) for k in ('start_ns', 'ramp_ns', 'window_start_ns',
+                                         'window_end_ns', 'end_ns')]
+            if not (len(lines) == len(amps) == len(phases) > 0) or not all(
+                    math.isfinite(x) for x in lines + amps + phases):
+                raise ValueError('a segment\'s lines, amplitudes and phases do not match')
+            start, ramp, w0, w1, end = times
+            if not (0 <= start <= w0 < w1 <= end and ramp >= 0):
+                raise ValueError(f'segment {f["index"]}: its times are out of order')
+            segments.append(Segment(int(f['index']), str(f['kind']), lines, amps, phases,
+                                    float(f['base_hz']), int(f['periods']),
+                                    int(f['samples']), start, ramp, w0, w1, end))
+        plan = ExcitationPlan(str(d['kind']), tuple(segments), float(d['sample_rate_hz']))
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ConfigError(f'not an excitation plan: {exc}') from exc
+    if not plan.segments or not (plan.sample_rate_hz > 0 and math.isfinite(plan.sample_rate_hz)):
+        raise ConfigError('not an excitation plan: no segments or no sample rate')
+    return plan
