@@ -359,3 +359,43 @@ def joint_field(msg: Any, joint: str, field_name: str) -> float | None:
     values = getattr(msg, field_name)
     i = names.index(joint)
     return float(values[i]) if i < len(values) else None
+
+
+#: rcl_interfaces/ParameterValue: the field that holds each type's value.
+_PARAMETER_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
+                     5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
+                     8: 'double_array_value', 9: 'string_array_value'}
+
+
+def _parameter_value(value: Any) -> Any:
+    name = _PARAMETER_FIELDS.get(int(value.type))
+    if name is None:
+        return None      # PARAMETER_NOT_SET
+    v = getattr(value, name)
+    return list(v) if isinstance(v, (list, tuple, bytes)) else v
+
+
+def parameters_at(bag: Bag, node: str, t_ns: int | None = None) -> dict[str, Any]:
+    """The parameters of ``node`` (full name, e.g. ``/lqr_controller``) as they were at log
+    time ``t_ns`` (None: at the end): those stored in the bag's context when the recorder
+    first met the node, changed by every ``/parameter_events`` message recorded up to then.
+    Empty when the bag knows nothing of the node. Damaged events are skipped."""
+    full = '/' + node.lstrip('/')
+    stored = bag.context.node_parameters
+    values = dict(stored.get(full) or stored.get(full.lstrip('/')) or {})
+    if bag.topic_name('/parameter_events') is None:
+        return values
+    for m in bag.on('/parameter_events'):
+        if t_ns is not None and m.log_time_ns > t_ns:
+            break
+        try:
+            event = bag.decode(m)
+        except BagDecodeError:
+            continue
+        if '/' + str(event.node).lstrip('/') != full:
+            continue
+        for p in list(event.new_parameters) + list(event.changed_parameters):
+            values[str(p.name)] = _parameter_value(p.value)
+        for p in event.deleted_parameters:
+            values.pop(str(p.name), None)
+    return values

@@ -406,3 +406,45 @@ def test_metadata_has_the_shape_rosbags_writes_for_version_9(tmp_path: Path) -> 
     ta = a['rosbag2_bagfile_information']['topics_with_message_count'][0]['topic_metadata']
     tb = b['rosbag2_bagfile_information']['topics_with_message_count'][0]['topic_metadata']
     assert ta == tb, 'the same topic, type, QoS (v9 names) and type hash'
+
+
+def test_parameters_at_a_time_apply_the_recorded_parameter_events(tmp_path: Path) -> None:
+    from his_control.recording.bag_reader import parameters_at
+    PE = 'rcl_interfaces/msg/ParameterEvent'
+    P = TS.types['rcl_interfaces/msg/Parameter']
+    PV = TS.types['rcl_interfaces/msg/ParameterValue']
+    Time = TS.types['builtin_interfaces/msg/Time']
+
+    def value(v: object) -> Any:
+        kw: dict[str, Any] = dict(
+            type=4 if isinstance(v, str) else 3, bool_value=False, integer_value=0,
+            double_value=v if isinstance(v, float) else 0.0,
+            string_value=v if isinstance(v, str) else '',
+            byte_array_value=np.array([], dtype=np.uint8), bool_array_value=np.array(
+                [], dtype=np.bool_), integer_array_value=np.array([], dtype=np.int64),
+            double_array_value=np.array([], dtype=np.float64), string_array_value=[])
+        return PV(**kw)
+
+    def event(node: str, changed: dict[str, object], deleted: tuple[str, ...] = ()) -> bytes:
+        return bytes(TS.serialize_cdr(TS.types[PE](
+            stamp=Time(sec=0, nanosec=0), node=node, new_parameters=[],
+            changed_parameters=[P(name=k, value=value(v)) for k, v in changed.items()],
+            deleted_parameters=[P(name=k, value=value('')) for k in deleted]), PE))
+
+    ctx = BagContext('', {'/lqr_controller': {'mode': 'passive', 'design.preset': 'moderate',
+                                              'gain': 1.0}})
+    w = BagWriter(tmp_path / 'bag', WriterOptions(), ctx, T0)
+    w.add_topic('/parameter_events', PE, full_schema(PE), [qos_profile('reliable')],
+                type_hash(PE))
+    w.write('/parameter_events', event('/lqr_controller', {'mode': 'active'}), T0 + 10, T0)
+    w.write('/parameter_events', event('/sim_rig', {'mode': 'x'}), T0 + 15, T0)
+    w.write('/parameter_events', event('/lqr_controller', {'design.preset': 'aggressive'},
+                                       ('gain',)), T0 + 20, T0)
+    w.close()
+    bag = read_bag(tmp_path / 'bag')
+    assert parameters_at(bag, 'lqr_controller', T0) == {
+        'mode': 'passive', 'design.preset': 'moderate', 'gain': 1.0}
+    assert parameters_at(bag, '/lqr_controller', T0 + 10)['mode'] == 'active'
+    assert parameters_at(bag, '/lqr_controller') == {'mode': 'active',
+                                                     'design.preset': 'aggressive'}
+    assert parameters_at(bag, '/nobody') == {}
