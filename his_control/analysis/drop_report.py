@@ -13,6 +13,13 @@ seconds of it):
   motor speed (rad/s), from ``actuator/state`` (or the truth);
 - the peak circuit pressure (largest of P1, P2, kPa) and the largest pressure difference.
 
+Each run is compared with the paper's figures for its controller (passive, moderate or
+aggressive: ``lqr_controller``'s ``mode`` and ``design.preset`` in the bag's recorded context);
+"—" where the bag does not say which controller ran. The plot shows, on axes sharing the time
+axis, the roll (true or measured) with the recorded estimate (deg), the motor speed with its
+command (rad/s), the piston travel (mm) and the circuit pressures (kPa); a stretch with no
+samples (a lost chunk, a NaN) is drawn as a gap.
+
 The table's last column says whether a record is complete: one that ends before the peak, or
 less than :data:`CONFIRM_S` after the roll entered the band, has those figures "not measured";
 a damaged bag (lost chunks, gaps after the drop) is marked. Bags of the same folder name are
@@ -53,12 +60,40 @@ from his_control.analysis.plotting import pyplot
 from his_control.core.units import NS, stamp_ns
 
 FloatArray = NDArray[np.float64]
-#: The paper's passive figures, for the table (DESIGN.md section 1).
-#: the paper's passive drop (section 5) per mode: peak (deg) and settling (s), as printed
-PAPER = {'step': (str(paper.DROP_PEAK_DEG['passive']), str(paper.SETTLING_S['passive'])),
-         'release': ('(start angle)', str(paper.SETTLING_S['passive']))}
+#: What the table shows for a figure the paper has none of, or for a controller not known.
+UNKNOWN = '\u2014'
+#: The controllers the paper has drop-test figures for (section 5).
+PAPER_CONTROLLERS = ('passive', 'moderate', 'aggressive')
 TOPICS = ('sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2', 'roll/measured',
-          'lvdt/left/displacement', 'lvdt/right/displacement')
+          'lvdt/left/displacement', 'lvdt/right/displacement', 'roll/estimate',
+          'actuator/speed_cmd')
+
+
+def controller_of(bag: Bag) -> str | None:
+    """The controller that ran, from ``lqr_controller``'s parameters in the bag's context:
+    'passive' (``mode: passive``), the preset of an active one ('moderate', 'aggressive',
+    'custom', ...), None when the bag holds no such parameters."""
+    stored = bag.context.node_parameters
+    params = stored.get('/lqr_controller') or stored.get('lqr_controller')
+    if not params:
+        return None
+    mode = params.get('mode')
+    if mode == 'passive':
+        return 'passive'
+    preset = params.get('design.preset')
+    if mode == 'active' and isinstance(preset, str) and preset:
+        return preset
+    return None
+
+
+def paper_figures(mode: str, controller: str | None) -> tuple[str, str]:
+    """The paper's drop-test peak (deg) and settling time (s) for a run of ``mode`` ('step'
+    or 'release') with ``controller``, as printed; :data:`UNKNOWN` where it has none."""
+    if controller not in PAPER_CONTROLLERS:
+        return UNKNOWN, UNKNOWN
+    settle = paper.SETTLING_S['passive' if controller == 'passive' else 'active']
+    peak = str(paper.DROP_PEAK_DEG[controller]) if mode == 'step' else '(start angle)'
+    return peak, f'{settle:g}'
 
 
 class DropReportError(HisControlError):
@@ -113,6 +148,8 @@ class DropResult:
     settling_measured: bool = True
     #: The name in the table and of the PNG ('' : the bag's folder or file name).
     name: str = ''
+    #: The controller that ran (:func:`controller_of`), None when the bag does not say.
+    controller: str | None = None
 
     @property
     def label(self) -> str:
@@ -321,9 +358,11 @@ def analyse(bag: Bag, window_s: float | None = None) -> DropResult:
     metrics = response_metrics(t_s, roll_deg, initial=level_deg if mode == 'step' else None,
                                final=level_deg if mode == 'release' else None)
     result = DropResult(bag.path, mode, source, t0, t_s, roll_deg, metrics,
-                        description=bag.context.description, damage=notes)
+                        description=bag.context.description, damage=notes,
+                        controller=controller_of(bag))
     _completeness(result)
     _actuator_and_pressure(bag, truth, result, t0, t1, notes)
+    _estimate_and_command(bag, result, t0, t1, notes)
     return result
 
 
@@ -381,28 +420,91 @@ def _actuator_and_pressure(bag: Bag, truth: list[tuple[int, Any]], result: DropR
     for name in ('p1', 'p2'):
         msgs = _decoded(bag, f'his/pressure/{name}', notes)
         if msgs:
+            # A sample that is not finite stays NaN: a gap in the plot, never a value.
             s = Series.of([(_stamp_ns(m, t), float(m.fluid_pressure)) for t, m in msgs])
             post = s.after(t0, t1)
             if post.y.size:
                 result.extra[name] = Series(post.t_ns, post.y / 1e3)
-                peaks.append(float(np.max(post.y)))
+                if np.any(np.isfinite(post.y)):
+                    peaks.append(float(np.nanmax(post.y)))
     if peaks:
         result.peak_pressure_kpa = max(peaks) / 1e3
-    p1, p2 = result.extra.get('p1'), result.extra.get('p2')
-    if p1 is not None and p2 is not None and p1.y.size and p2.y.size:
+    p1, p2 = (_finite(result.extra.get(k)) for k in ('p1', 'p2'))
+    if p1 is not None and p2 is not None:
         # The two topics need not hold the same samples (one may be lost): P2 at P1's stamps.
         p2_at_p1 = np.interp(p1.t_ns, p2.t_ns, p2.y)
         result.peak_dp_kpa = float(np.max(np.abs(p1.y - p2_at_p1)))
 
 
-def plot(result: DropResult, path: Path) -> Path:
-    """One PNG: roll with its settling band; actuator travel and speed; pressures."""
-    plt = pyplot()
+def _finite(s: Series | None) -> Series | None:
+    """The finite samples of ``s``; None when there are none."""
+    if s is None:
+        return None
+    keep = np.isfinite(s.y)
+    return Series(s.t_ns[keep], s.y[keep]) if np.any(keep) else None
 
+
+def _estimate_and_command(bag: Bag, result: DropResult, t0: int, t1: int | None,
+                          notes: list[str]) -> None:
+    """The recorded roll estimate (deg; NaN where not valid) and motor speed command
+    (rad/s) from the drop on, into ``result.extra`` ('estimate_deg', 'command_rad_s')."""
+    pairs = []
+    for log_ns, msg in _decoded(bag, 'roll/estimate', notes):
+        roll = joint_field(msg, 'roll', 'position')
+        if roll is None:
+            continue
+        valid = joint_field(msg, 'estimate_valid', 'position')
+        ok = (valid is None or valid > 0.5) and math.isfinite(roll)
+        pairs.append((_stamp_ns(msg, log_ns), math.degrees(roll) if ok else math.nan))
+    if pairs:
+        post = Series.of(pairs).after(t0, t1)
+        if post.y.size:
+            result.extra['estimate_deg'] = post
+    command = _joint_series(_decoded(bag, 'actuator/speed_cmd', notes), 'his_motor',
+                            'velocity')
+    if command is not None:
+        post = command.after(t0, t1)
+        if post.y.size:
+            result.extra['command_rad_s'] = post
+
+
+def with_gaps(t: FloatArray, y: FloatArray, factor: float = GAP_FACTOR
+              ) -> tuple[FloatArray, FloatArray]:
+    """``t``, ``y`` with a NaN sample in each stretch without samples longer than ``factor``
+    median intervals (at least 1 ms), so a line drawn through them breaks there instead of
+    bridging what was not recorded. NaN values are kept as they are."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if t.size < 3:
+        return t, y
+    dt = np.diff(t)
+    big = np.flatnonzero(dt > max(factor * float(np.median(dt)), 1e-3))
+    if big.size == 0:
+        return t, y
+    return (np.insert(t, big + 1, t[big] + 0.5 * dt[big]),
+            np.insert(y, big + 1, math.nan))
+
+
+#: The plot's axes, top to bottom: (y label, [(extra key, line label, style)]).
+PLOT_AXES = (
+    ('roll (deg)', [('estimate_deg', 'roll estimate (roll/estimate)', '--')]),
+    ('motor speed (rad/s)', [('motor_rad_s', 'motor speed', '-'),
+                             ('command_rad_s', 'speed command (actuator/speed_cmd)', '--')]),
+    ('piston travel (mm)', [('piston_mm', 'piston from its position at the drop', '-')]),
+    ('pressure (kPa)', [('p1', 'P1', '-'), ('p2', 'P2', '-')]),
+)
+
+
+def figure(result: DropResult) -> Any:
+    """The report's figure of one bag (a matplotlib Figure; the caller closes it): on axes
+    sharing the time from the drop, the roll and its estimate (deg) with the settling band,
+    the motor speed and its command (rad/s), the piston travel (mm), the pressures (kPa).
+    Lines break where samples are missing (:func:`with_gaps`)."""
+    plt = pyplot()
     m = result.metrics
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = plt.subplots(len(PLOT_AXES), 1, figsize=(8, 10), sharex=True)
     ax = axes[0]
-    ax.plot(result.t_s, result.roll_deg, lw=1.0, label=f'roll ({result.source})')
+    ax.plot(*with_gaps(result.t_s, result.roll_deg), lw=1.0, label=f'roll ({result.source})')
     ax.axhspan(m.final - m.band, m.final + m.band, color='tab:green', alpha=0.2,
                label=f'{100 * m.band_fraction:.0f} % band')
     ax.plot([m.peak_time_s + result.t_s[0]], [result.roll_deg[np.argmax(np.abs(
@@ -410,33 +512,32 @@ def plot(result: DropResult, path: Path) -> Path:
     if m.settling_time_s is not None:
         ax.axvline(m.settling_time_s + result.t_s[0], color='tab:green', ls='--',
                    label=f'settled {m.settling_time_s:.2f} s')
-    ax.set_ylabel('roll (deg)')
-    ax.legend(loc='upper right', fontsize=8)
-    ax.grid(True, alpha=0.3)
-    ax = axes[1]
-    for key, label in (('piston_mm', 'piston travel (mm)'), ('motor_rad_s', 'motor (rad/s)')):
-        s = result.extra.get(key)
-        if s is not None:
-            ax.plot((s.t_ns - result.drop_ns) / NS, s.y, lw=1.0, label=label)
-    ax.set_ylabel('actuator')
-    ax.grid(True, alpha=0.3)
-    if ax.lines:
-        ax.legend(loc='upper right', fontsize=8)
-    ax = axes[2]
-    for key in ('p1', 'p2'):
-        s = result.extra.get(key)
-        if s is not None:
-            ax.plot((s.t_ns - result.drop_ns) / NS, s.y, lw=1.0, label=key.upper())
-    ax.set_ylabel('pressure (kPa)')
-    ax.set_xlabel('time from the drop (s)')
-    ax.grid(True, alpha=0.3)
-    if ax.lines:
-        ax.legend(loc='upper right', fontsize=8)
-    fig.suptitle(f'{result.label}: {result.mode} drop')
+    for ax, (ylabel, lines) in zip(axes, PLOT_AXES):
+        for key, label, style in lines:
+            s = result.extra.get(key)
+            if s is not None:
+                ax.plot(*with_gaps((s.t_ns - result.drop_ns) / NS, s.y), ls=style, lw=1.0,
+                        label=label)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        if ax.lines:
+            ax.legend(loc='upper right', fontsize=8)
+    axes[-1].set_xlabel('time from the drop (s)')
+    controller = result.controller or 'controller not recorded'
+    fig.suptitle(f'{result.label}: {result.mode} drop, {controller}')
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
+
+
+def plot(result: DropResult, path: Path) -> Path:
+    """One PNG of :func:`figure`."""
+    plt = pyplot()
+    fig = figure(result)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -447,10 +548,10 @@ def _fmt(value: float | None, digits: int = 2) -> str:
 def table(results: Sequence[DropResult]) -> str:
     """The comparison table (Markdown)."""
     lines = [f'# Drop tests from bags (his_control {__version__})', '',
-             '| bag | mode | source | peak roll (deg) | paper | 2 % settling (s) | paper | '
-             'final (deg) | travel (mm) | motor speed (rad/s) | peak pressure (kPa) | '
-             'peak P1-P2 (kPa) | record |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             '| bag | mode | controller | source | peak roll (deg) | paper | 2 % settling (s) '
+             '| paper | final (deg) | travel (mm) | motor speed (rad/s) | peak pressure (kPa) '
+             '| peak P1-P2 (kPa) | record |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     for r in results:
         m = r.metrics
         settle = _fmt(m.settling_time_s) if m.settling_time_s is not None else 'not settled'
@@ -458,15 +559,20 @@ def table(results: Sequence[DropResult]) -> str:
         final = f'{m.final:.3f}' if r.peak_measured else 'not measured'
         if not r.settling_measured:
             settle = 'not measured'
-        paper_peak, paper_settle = PAPER[r.mode]
+        paper_peak, paper_settle = paper_figures(r.mode, r.controller)
         record = '; '.join(r.marks).replace('|', '/') or 'complete'
-        lines.append(f'| {r.label} | {r.mode} | {r.source} | {peak} | {paper_peak} | '
+        controller = (r.controller or UNKNOWN).replace('|', '/')
+        lines.append(f'| {r.label} | {r.mode} | {controller} | {r.source} | {peak} | '
+                     f'{paper_peak} | '
                      f'{settle} | {paper_settle} | {final} | {_fmt(r.travel_mm)} | '
                      f'{_fmt(r.speed_rad_s)} | {_fmt(r.peak_pressure_kpa, 1)} | '
                      f'{_fmt(r.peak_dp_kpa, 1)} | {record} |')
     lines += ['', 'Settling band: 2 % of the change from the initial to the final roll '
-              '(step: of the final value; release: of the release angle). Paper figures: '
-              'passive rig (DESIGN.md section 1). Record: complete, or why a figure is not '
+              '(step: of the final value; release: of the release angle). Controller: '
+              'lqr_controller\'s mode and design.preset in the bag\'s recorded context '
+              f'({UNKNOWN}: not recorded). Paper figures: section 5, for the run\'s '
+              f'controller ({UNKNOWN}: a controller the paper has no figure for, or not '
+              'known). Record: complete, or why a figure is not '
               f'measured (the record ends before the peak, or less than {CONFIRM_S:g} s '
               'after the roll entered the band) and where the bag is damaged (figures '
               'across a gap are from the samples either side of it).']

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -182,11 +183,11 @@ def test_a_record_that_ends_after_the_drop_is_marked(tmp_path: Path,
                  '--out', str(tmp_path / 'out')]) == 0
     out = capsys.readouterr().out
     cells = _row(out, 'short')
-    assert cells[3] == cells[5] == cells[7] == 'not measured'
+    assert cells[4] == cells[6] == cells[8] == 'not measured'
     assert cells[-1] == short.incomplete
-    assert _row(out, 'mid')[3] == '4.560' and _row(out, 'mid')[5] == 'not measured'
+    assert _row(out, 'mid')[4] == '4.560' and _row(out, 'mid')[6] == 'not measured'
     assert _row(out, 'passive_step')[-1] == 'complete'
-    assert _row(out, 'passive_step')[5] == '5.00'
+    assert _row(out, 'passive_step')[6] == '5.00'
 
 
 def test_a_damaged_record_is_marked_in_the_table(tmp_path: Path,
@@ -252,3 +253,150 @@ def test_drop_report_out_is_a_new_folder(tmp_path: Path, monkeypatch: pytest.Mon
     assert main([str(RELEASE)]) == 0
     assert (tmp_path / 'drop_report' / 'drop_report.md').read_bytes() == first
     assert '| passive_release |' in (tmp_path / 'drop_report_2' / 'drop_report.md').read_text()
+
+
+# --- issue 16: the paper's figures per controller, estimate and command plotted, gaps -------
+
+def test_each_run_is_compared_with_the_paper_figures_of_its_controller(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bags = [REFERENCE / name for name in ('passive_step', 'moderate_step', 'aggressive_step',
+                                          'passive_release')]
+    assert main([*map(str, bags), '--out', str(tmp_path / 'out')]) == 0
+    out = capsys.readouterr().out
+    header = [c.strip() for c in next(line for line in out.splitlines()
+                                      if line.startswith('| bag |')).strip('|').split('|')]
+    assert header[:9] == ['bag', 'mode', 'controller', 'source', 'peak roll (deg)', 'paper',
+                          '2 % settling (s)', 'paper', 'final (deg)']
+    # (controller, paper peak, paper settling): the paper's section 5 per controller.
+    expected = {'passive_step': ('passive', '4.56', '5'),
+                'moderate_step': ('moderate', '3.0', '4'),
+                'aggressive_step': ('aggressive', '2.05', '4'),
+                # sim_rig alone: no lqr_controller in the bag's context, controller unknown
+                'passive_release': ('\u2014', '\u2014', '\u2014')}
+    for label, (controller, peak, settle) in expected.items():
+        cells = _row(out, label)
+        assert (cells[2], cells[5], cells[7]) == (controller, peak, settle), cells
+    assert '4.56' not in _row(out, 'moderate_step')[5]
+
+
+def test_controller_from_the_bag_context() -> None:
+    from his_control.analysis.drop_report import controller_of, paper_figures
+    assert controller_of(read_bag(REFERENCE / 'moderate_step', ['sim/truth'])) == 'moderate'
+    assert controller_of(read_bag(RELEASE, ['sim/truth'])) is None
+    assert paper_figures('step', 'aggressive') == ('2.05', '4')
+    assert paper_figures('release', 'passive') == ('(start angle)', '5')
+    assert paper_figures('step', 'custom') == ('\u2014', '\u2014')
+    assert paper_figures('step', None) == ('\u2014', '\u2014')
+
+
+def _line(ax: Any, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """The data of the one line labelled ``label`` on ``ax``."""
+    lines = [ln for ln in ax.get_lines() if ln.get_label() == label]
+    assert len(lines) == 1, [ln.get_label() for ln in ax.get_lines()]
+    return (np.asarray(lines[0].get_xdata(), dtype=float),
+            np.asarray(lines[0].get_ydata(), dtype=float))
+
+
+def test_the_figure_shows_estimate_and_command_each_on_its_axis() -> None:
+    from matplotlib import pyplot as plt
+    from his_control.analysis.drop_report import figure
+    r = analyse(read_bag(REFERENCE / 'moderate_step'))
+    fig = figure(r)
+    try:
+        axes = fig.get_axes()
+        assert [ax.get_ylabel() for ax in axes] == ['roll (deg)', 'motor speed (rad/s)',
+                                                    'piston travel (mm)', 'pressure (kPa)']
+        assert axes[-1].get_xlabel() == 'time from the drop (s)'
+        assert all(ax.get_shared_x_axes().joined(axes[0], ax) for ax in axes)
+        t, roll = _line(axes[0], 'roll (sim/truth)')
+        np.testing.assert_array_equal(roll, r.roll_deg)
+        est = r.extra['estimate_deg']
+        t, y = _line(axes[0], 'roll estimate (roll/estimate)')
+        np.testing.assert_array_equal(y, est.y)
+        np.testing.assert_allclose(t, (est.t_ns - r.drop_ns) / NS)
+        assert np.nanmax(y) == pytest.approx(4.0, abs=0.1), 'the estimate follows the peak'
+        cmd = r.extra['command_rad_s']
+        t, y = _line(axes[1], 'speed command (actuator/speed_cmd)')
+        np.testing.assert_array_equal(y, cmd.y)
+        assert np.max(np.abs(y)) > 50.0, 'the active controller commands tens of rad/s'
+        _, speed = _line(axes[1], 'motor speed')
+        assert np.max(np.abs(speed)) == pytest.approx(r.speed_rad_s)
+        _, piston = _line(axes[2], 'piston from its position at the drop')
+        assert np.max(np.abs(piston)) == pytest.approx(r.travel_mm), 'mm, on its own axis'
+        assert {ln.get_label() for ln in axes[3].get_lines()} == {'P1', 'P2'}
+        assert fig.get_suptitle() == 'moderate_step: step drop, moderate'
+    finally:
+        plt.close(fig)
+
+
+def test_a_gap_in_the_record_stays_a_gap_in_the_plot(tmp_path: Path) -> None:
+    from matplotlib import pyplot as plt
+    from his_control.analysis.drop_report import figure, with_gaps
+    bag = tmp_path / 'damaged'
+    shutil.copytree(STEP, bag)
+    f = next(bag.glob('*.mcap'))
+    raw = bytearray(f.read_bytes())
+    for k in range(len(raw) // 2, len(raw) // 2 + 64):
+        raw[k] ^= 0x5A
+    f.write_bytes(bytes(raw))
+    r = analyse(read_bag(bag))
+    (start, length), = r.gaps
+    fig = figure(r)
+    try:
+        t, y = _line(fig.get_axes()[0], 'roll (sim/truth)')
+        assert np.count_nonzero(np.isnan(y)) == 1, 'one break, nothing drawn across the gap'
+        k = int(np.flatnonzero(np.isnan(y))[0])
+        assert t[k - 1] == pytest.approx(start) and t[k + 1] == pytest.approx(start + length)
+        for ax in fig.get_axes()[1:]:
+            for line in ax.get_lines():
+                assert np.any(np.isnan(np.asarray(line.get_ydata(), dtype=float))), \
+                    line.get_label()
+    finally:
+        plt.close(fig)
+    t, y = with_gaps(np.array([0.0, 0.1, 0.2, 0.3]), np.array([1.0, math.nan, 3.0, 4.0]))
+    assert t.size == 4 and math.isnan(y[1]), 'regular samples: a NaN kept, nothing inserted'
+
+
+def _pressure_bag(path: Path, t: np.ndarray, roll: np.ndarray, p1: np.ndarray) -> Path:
+    """roll/measured (rad) and his/pressure/p1 (Pa) at the same stamps, 10 s + t."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    V3, FP = 'geometry_msgs/msg/Vector3Stamped', 'sensor_msgs/msg/FluidPressure'
+    with BagWriter(path) as w:
+        w.add_topic('/roll/measured', V3, full_schema(V3))
+        w.add_topic('/his/pressure/p1', FP, full_schema(FP))
+        for ti, yi, pi in zip(t, roll, p1):
+            ns = int(round((10.0 + ti) * NS))
+            header = ts.types['std_msgs/msg/Header'](
+                stamp=ts.types['builtin_interfaces/msg/Time'](sec=ns // NS, nanosec=ns % NS),
+                frame_id='roll')
+            msg = ts.types[V3](header=header, vector=ts.types['geometry_msgs/msg/Vector3'](
+                x=float(yi), y=0.0, z=0.0))
+            w.write('/roll/measured', bytes(ts.serialize_cdr(msg, V3)), ns)
+            pm = ts.types[FP](header=header, fluid_pressure=float(pi), variance=0.0)
+            w.write('/his/pressure/p1', bytes(ts.serialize_cdr(pm, FP)), ns)
+    return path
+
+
+def test_a_missing_pressure_sample_is_not_filled(tmp_path: Path) -> None:
+    """The last pressure sample NaN (as his_experiment's trace had it, filled with the
+    maximum: a jump at the end): the report's peak ignores it, the plot leaves it out."""
+    from matplotlib import pyplot as plt
+    from his_control.analysis.drop_report import figure
+    rng = np.random.default_rng(2)
+    t = np.arange(0.0, 9.0, DT)
+    after = np.clip(t - 1.0, 0.0, None)
+    roll = np.where(t > 1.0, np.radians(2.48) * (1 - _free(after)), 0.0)
+    roll = roll + rng.normal(0.0, 1.4e-4, t.size)
+    p1 = 2e5 + 5e5 * roll
+    p1[-1] = math.nan
+    p1[t.size // 2] = math.nan
+    r = analyse(read_bag(_pressure_bag(tmp_path / 'p', t, roll, p1)))
+    finite = p1[np.isfinite(p1) & (t > 1.0 + DT)]
+    assert r.peak_pressure_kpa == pytest.approx(float(np.max(finite)) / 1e3, rel=1e-3)
+    fig = figure(r)
+    try:
+        _, y = _line(fig.get_axes()[3], 'P1')
+        assert math.isnan(y[-1]) and np.count_nonzero(np.isnan(y)) == 2
+        assert np.nanmax(y) == pytest.approx(r.peak_pressure_kpa)
+    finally:
+        plt.close(fig)
