@@ -9,7 +9,8 @@ Each subscription takes serialized bytes (``raw=True``) with the QoS its publish
 the node's clock at reception (sim time with ``use_sim_time``), publish time the DDS source
 timestamp. The bag holds the parameters of the running nodes (``ListParameters`` and
 ``GetParameters`` on each, best effort), the model files they name, this package's version and
-``description``. ``/diagnostics`` reports counts, size and losses.
+``description``. ``/diagnostics`` reports counts, size and losses, the nodes whose parameters
+the bag holds (``parameters_of``) and the newest log time written (``newest_log_time_ns``).
 
 Losses: each message's publication sequence number is compared with the previous one of its
 topic; a gap is a message the recorder never got (a queue overflow, a best-effort loss).
@@ -152,6 +153,7 @@ class McapRecorderNode(Node):
         self.writer = BagWriter(self.output, options, self._bag_context(),
                                 self.get_clock().now().nanoseconds)
         self._fetches: dict[str, _ParamFetch] = {}
+        self._newest_log_ns = 0
         self._params_done: set[str] = set()
         self._before_clock = 0
         self._write_errors = 0
@@ -243,6 +245,7 @@ class McapRecorderNode(Node):
                 state.last_seq = seq
             state.received += 1
             sent = info.get('source_timestamp') if isinstance(info, dict) else None
+            self._newest_log_ns = max(self._newest_log_ns, now)
             try:
                 self.writer.write(topic, data, now, sent or now, seq or 0)
             except BagWriteError as exc:
@@ -363,6 +366,10 @@ class McapRecorderNode(Node):
             'dropped_before_clock': self._before_clock,
             'write_errors': self._write_errors,
             'skipped_topics': ', '.join(sorted(self._skipped)) or 'none',
+            # What a job waits for before a stage moves the rig, and before it stops the
+            # recorder: whose parameters the bag holds, and the newest log time written.
+            'parameters_of': ', '.join(sorted(self._node_params)) or 'none',
+            'newest_log_time_ns': self._newest_log_ns,
         }))
         self.pub_diag.publish(arr)
 

@@ -3,8 +3,10 @@
 Subscribes ``actuator/speed_cmd`` (JointState, his_motor velocity, rad/s) and
 ``disturbance/roll_moment`` (WrenchStamped, torque.x, N·m). Publishes the raw LVDT voltages,
 the actuator state, circuit pressures, ground truth under ``sim/``, ``/diagnostics`` and, when
-``publish_clock`` is set, ``/clock`` from its own sim time. Services ``~/drop_test`` and
-``~/reset`` (std_srvs/Trigger). The physics is :class:`his_control.sim.rig.RigSimulator`.
+``publish_clock`` is set, ``/clock`` from its own sim time. Services ``~/drop_test``,
+``~/reset`` and ``~/let_go`` (the crane lets go of a frame held for a release drop before its
+``drop.hold_s`` is up: a simulated operator's hand) (std_srvs/Trigger). The physics is
+:class:`his_control.sim.rig.RigSimulator`.
 
 With ``devices.enabled`` the rig simulates its devices instead of those topics
 (:mod:`his_control.sim.rig_devices`): a CiA 402 drive on a CAN bus on 127.0.0.1 for
@@ -116,6 +118,7 @@ class SimRigNode(Node):
                              self._on_load_cell)
         self.create_service(Trigger, '~/drop_test', self._on_drop_test)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(Trigger, '~/let_go', self._on_let_go)
 
         self._publish_ns = p.steps_per_publish * self.rig.dt_ns
         self._overruns = 0
@@ -278,6 +281,14 @@ class SimRigNode(Node):
                        else f'release: held at {math.degrees(value):.3f} deg, let go at '
                        f't={t_drop:.3f} s')
         self.get_logger().info(res.message)
+        return res
+
+    def _on_let_go(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            done = self.rig.let_go()
+        res.success = done
+        res.message = (f'let go at t={self.rig.t_ns / 1e9:.3f} s' if done else
+                       'nothing is held: start a release drop first')
         return res
 
     def _on_reset(self, _req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:

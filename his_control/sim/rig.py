@@ -244,6 +244,14 @@ class RigSimulator:
             return angle
         raise ConfigError(f'drop mode {mode!r}: must be one of {", ".join(DROP_MODES)}')
 
+    def let_go(self) -> bool:
+        """The crane lets go of a held frame now (release mode, before its ``hold_s`` is up);
+        False when nothing is held."""
+        if self._hold is None or self.drop_start_ns is None or self.drop_start_ns <= self.t_ns:
+            return False
+        self.drop_start_ns = self.t_ns
+        return True
+
     @property
     def drop_active(self) -> bool:
         """True from the drop instant on (the step applied, or the frame let go)."""

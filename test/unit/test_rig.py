@@ -219,3 +219,15 @@ def test_settling_band_definitions() -> None:
     m = response_metrics(t, decay, final=0.0, band_abs=0.1)
     assert m.settling_time_s == pytest.approx(math.log(10.0), abs=2e-3)
     assert settling_time(t, np.ones_like(t), 0.0, 1.0) is None   # never settles: None
+
+
+def test_the_crane_lets_go_when_told(t0_si: TransferFunction) -> None:
+    rig = RigSimulator(from_flat(SimRigParams, {'drop.hold_s': 60.0}), t0_si)
+    assert not rig.let_go()                      # nothing held
+    angle = rig.start_drop('release')
+    held = run(rig, 0.2)
+    assert np.all(held == angle) and not rig.drop_active
+    assert rig.let_go() and rig.drop_active and rig.drop_start_ns == rig.t_ns
+    assert not rig.let_go()                      # let go once
+    free = run(rig, 0.5)
+    assert free[-1] < angle
