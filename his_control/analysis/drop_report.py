@@ -14,8 +14,10 @@ seconds of it):
 - the peak circuit pressure (largest of P1, P2, kPa) and the largest pressure difference.
 
 Each run is compared with the paper's figures for its controller (passive, moderate or
-aggressive: ``lqr_controller``'s ``mode`` and ``design.preset`` in the bag's recorded context);
-"—" where the bag does not say which controller ran. The plot shows, on axes sharing the time
+aggressive: ``lqr_controller``'s ``mode`` and ``design.preset`` in the bag's recorded context,
+changed by its recorded ``/parameter_events``, at the end of the analysed record; the record
+column says so when it changed after the drop); "—" where the bag does not say which
+controller ran. The plot shows, on axes sharing the time
 axis, the roll (true or measured) with the recorded estimate (deg), the motor speed with its
 command (rad/s), the piston travel (mm) and the circuit pressures (kPa); a stretch with no
 samples (a lost chunk, a NaN) is drawn as a gap.
@@ -55,7 +57,7 @@ from his_control.core.lvdt.geometry import roll_from_displacements
 from his_control.core import paper
 from his_control.core.metrics import ResponseMetrics, response_metrics
 from his_control.recording.bag_reader import (Bag, BagDecodeError, BagReadError, joint_field,
-                                              read_bag)
+                                              parameters_at, read_bag)
 from his_control.analysis.plotting import pyplot
 from his_control.core.units import NS, stamp_ns
 
@@ -66,15 +68,16 @@ UNKNOWN = '\u2014'
 PAPER_CONTROLLERS = ('passive', 'moderate', 'aggressive')
 TOPICS = ('sim/truth', 'actuator/state', 'his/pressure/p1', 'his/pressure/p2', 'roll/measured',
           'lvdt/left/displacement', 'lvdt/right/displacement', 'roll/estimate',
-          'actuator/speed_cmd')
+          'actuator/speed_cmd', 'parameter_events')
 
 
-def controller_of(bag: Bag) -> str | None:
-    """The controller that ran, from ``lqr_controller``'s parameters in the bag's context:
+def controller_of(bag: Bag, t_ns: int | None = None) -> str | None:
+    """The controller in force at log time ``t_ns`` (None: at the end of the bag), from
+    ``lqr_controller``'s parameters in the bag's context and its recorded
+    ``/parameter_events`` (:func:`his_control.recording.bag_reader.parameters_at`):
     'passive' (``mode: passive``), the preset of an active one ('moderate', 'aggressive',
-    'custom', ...), None when the bag holds no such parameters."""
-    stored = bag.context.node_parameters
-    params = stored.get('/lqr_controller') or stored.get('lqr_controller')
+    'custom', ...); None when the bag holds no such parameters."""
+    params = parameters_at(bag, '/lqr_controller', t_ns)
     if not params:
         return None
     mode = params.get('mode')
@@ -148,8 +151,11 @@ class DropResult:
     settling_measured: bool = True
     #: The name in the table and of the PNG ('' : the bag's folder or file name).
     name: str = ''
-    #: The controller that ran (:func:`controller_of`), None when the bag does not say.
+    #: The controller that ran (:func:`controller_of` at the end of the analysed record),
+    #: None when the bag does not say.
     controller: str | None = None
+    #: How the controller changed between the drop and the end of the record ('': it did not).
+    controller_change: str = ''
 
     @property
     def label(self) -> str:
@@ -160,6 +166,8 @@ class DropResult:
     def marks(self) -> list[str]:
         """What makes this record incomplete or damaged, for the table (empty: complete)."""
         out = [self.incomplete] if self.incomplete else []
+        if self.controller_change:
+            out.append(self.controller_change)
         if self.damage or self.gaps:
             what = []
             if self.damage:
@@ -357,9 +365,13 @@ def analyse(bag: Bag, window_s: float | None = None) -> DropResult:
     # A step starts from the rest level, a release returns to it (as his_experiment does).
     metrics = response_metrics(t_s, roll_deg, initial=level_deg if mode == 'step' else None,
                                final=level_deg if mode == 'release' else None)
+    at_drop, at_end = controller_of(bag, t0), controller_of(bag, t1)
     result = DropResult(bag.path, mode, source, t0, t_s, roll_deg, metrics,
                         description=bag.context.description, damage=notes,
-                        controller=controller_of(bag))
+                        controller=at_end)
+    if at_drop != at_end:
+        result.controller_change = (f'controller {at_drop or "unknown"} at the drop, '
+                                    f'{at_end or "unknown"} at the end')
     _completeness(result)
     _actuator_and_pressure(bag, truth, result, t0, t1, notes)
     _estimate_and_command(bag, result, t0, t1, notes)

@@ -400,3 +400,38 @@ def test_a_missing_pressure_sample_is_not_filled(tmp_path: Path) -> None:
         assert np.nanmax(y) == pytest.approx(r.peak_pressure_kpa)
     finally:
         plt.close(fig)
+
+
+def test_a_controller_changed_after_the_drop_is_read_from_the_parameter_events(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """moderate_step with a recorded /parameter_events setting lqr_controller passive 3 s
+    after the drop: the run ends passive (the paper's passive figures), and the record column
+    says the controller changed."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    PE = 'rcl_interfaces/msg/ParameterEvent'
+    src = read_bag(REFERENCE / 'moderate_step')
+    drop = analyse(src).drop_ns
+    value = ts.types['rcl_interfaces/msg/ParameterValue'](
+        type=4, bool_value=False, integer_value=0, double_value=0.0, string_value='passive',
+        byte_array_value=np.array([], dtype=np.uint8),
+        bool_array_value=np.array([], dtype=np.bool_),
+        integer_array_value=np.array([], dtype=np.int64),
+        double_array_value=np.array([], dtype=np.float64), string_array_value=[])
+    event = ts.types[PE](
+        stamp=ts.types['builtin_interfaces/msg/Time'](sec=0, nanosec=0), node='/lqr_controller',
+        new_parameters=[], deleted_parameters=[], changed_parameters=[
+            ts.types['rcl_interfaces/msg/Parameter'](name='mode', value=value)])
+    with BagWriter(tmp_path / 'switched', context=src.context) as w:
+        for m in src.messages:
+            info = src.topics[m.topic]
+            w.write_message(m.topic, info.type_name, info.schema_text, m.data, m.log_time_ns)
+        w.write_message('/parameter_events', PE, full_schema(PE),
+                        bytes(ts.serialize_cdr(event, PE)), drop + 3 * NS)
+    r = analyse(read_bag(tmp_path / 'switched'))
+    assert r.controller == 'passive'
+    assert r.controller_change == 'controller moderate at the drop, passive at the end'
+    assert analyse(read_bag(tmp_path / 'switched'), window_s=2.0).controller == 'moderate'
+    assert main([str(tmp_path / 'switched'), '--out', str(tmp_path / 'out')]) == 0
+    cells = _row(capsys.readouterr().out, 'switched')
+    assert (cells[2], cells[5], cells[7]) == ('passive', '4.56', '5')
+    assert cells[-1] == 'controller moderate at the drop, passive at the end'
