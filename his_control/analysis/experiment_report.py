@@ -14,8 +14,10 @@ import math
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from his_control import __version__
 from his_control.analysis.fvi_report import read_points_csv
@@ -24,7 +26,7 @@ from his_control.core import paper
 from his_control.core.closed_loop import DropResult, DropTrace, drop_result
 from his_control.core.estimation import RollEstimatorParams
 from his_control.core.lqr import LqrDesignParams
-from his_control.core.lti import TransferFunction, observability_form, simulate
+from his_control.core.lti import FloatArray, TransferFunction, observability_form, simulate
 from his_control.core.model_io import PlantModel, load_model
 from his_control.core.params import from_flat
 from his_control.core.rig_description import load_node_config
@@ -94,29 +96,53 @@ def table(mode: str, results: list[DropResult]) -> list[str]:
     return lines
 
 
-def plot_traces(out: Path, mode: str, runs: list[DropRun]) -> Path:
-    """Roll, command and pressure of the runs of one mode (the paper's figures 11-13)."""
+#: The drop figure's axes, top to bottom: (y label, [(trace field, scale, what, style)]).
+#: Lines of one run share its colour; NaN samples (an estimate not valid, a pressure not
+#: received) are drawn as gaps.
+TRACE_AXES = (
+    ('roll (deg)', [('roll_rad', 180.0 / math.pi, 'true', '-'),
+                    ('roll_estimate_rad', 180.0 / math.pi, 'estimate', '--')]),
+    ('motor speed (rad/s)', [('motor_speed_rad_s', 1.0, 'speed', '-'),
+                             ('command_rad_s', 1.0, 'command', '--')]),
+    ('piston travel (mm)', [('piston_m', 1e3, 'piston', '-')]),
+    ('max circuit pressure (kPa)', [('p_max_pa', 1e-3, 'pressure', '-')]),
+)
+RUN_COLORS = {'passive': 'k', 'moderate': 'tab:blue', 'aggressive': 'tab:red'}
+
+
+def traces_figure(mode: str, runs: list[DropRun]) -> Any:
+    """The drop figure of one mode (a matplotlib Figure; the caller closes it): true and
+    estimated roll (deg), motor speed and its command (rad/s), piston travel (mm) and the
+    larger circuit pressure (kPa) of each run, on axes sharing the time from the drop (the
+    paper's figures 11-13). Samples that are NaN stay NaN: gaps, never filled."""
     plt = pyplot()
-    colors = {'passive': 'k', 'moderate': 'tab:blue', 'aggressive': 'tab:red'}
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = plt.subplots(len(TRACE_AXES), 1, figsize=(8, 10), sharex=True)
     for run in runs:
         tr = run.trace
-        c = colors.get(tr.label, None)
-        axes[0].plot(tr.t_s, np.degrees(tr.roll_rad), color=c, label=tr.label)
-        axes[1].plot(tr.t_s, 1e3 * tr.piston_m, color=c, label=tr.label)
-        axes[2].plot(tr.t_s, tr.p_max_pa / 1e3, color=c, label=tr.label)
-    axes[0].set_ylabel('roll (deg)')
-    axes[1].set_ylabel('piston (mm)')
-    axes[2].set_ylabel('max circuit pressure (kPa)')
-    axes[2].set_xlabel('time from the drop (s)')
-    for ax in axes:
+        c = RUN_COLORS.get(tr.label, None)
+        for ax, (_, lines) in zip(axes, TRACE_AXES):
+            for name, scale, what, style in lines:
+                y = np.asarray(getattr(tr, name), dtype=float) * scale
+                ax.plot(tr.t_s, y, color=c, ls=style, lw=1.0, label=f'{tr.label}: {what}')
+    for ax, (ylabel, _) in zip(axes, TRACE_AXES):
+        ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-    axes[0].legend()
+        ax.legend(fontsize=7, loc='upper right', ncol=max(1, len(runs)))
+    axes[-1].set_xlabel('time from the drop (s)')
     axes[0].set_title(f'Drop test, {mode}: {MODE_TITLES.get(mode, mode)}', fontsize=10)
     fig.tight_layout()
+    return fig
+
+
+def plot_traces(out: Path, mode: str, runs: list[DropRun]) -> Path:
+    """``drop_<mode>.png``: :func:`traces_figure`."""
+    plt = pyplot()
+    fig = traces_figure(mode, runs)
     path = out / f'drop_{mode}.png'
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=110)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -206,6 +232,76 @@ def identification_section(out: Path, ident: Identification) -> tuple[list[str],
     return lines, numbers
 
 
+@dataclass(frozen=True)
+class ClosedLoopCurves:
+    """What the closed-loop Bode shows of one preset (deg per kN*m): the FVI points, the model
+    fitted to them, the predicted LQG closed loop and the paper's."""
+
+    preset: str
+    f_hz: FloatArray
+    points: NDArray[np.complex128]
+    fitted: TransferFunction
+    predicted: TransferFunction
+    paper: TransferFunction
+    paper_name: str
+
+
+def phase_deg(h: NDArray[np.complex128]) -> FloatArray:
+    """Phase (deg) of a response on an ascending frequency grid, unwrapped along it."""
+    return np.degrees(np.unwrap(np.angle(h)))
+
+
+def aligned_phase_deg(points: NDArray[np.complex128], f_hz: FloatArray,
+                      curve: TransferFunction) -> FloatArray:
+    """Phase (deg) of measured points, each moved by whole turns to lie within 180 deg of
+    ``curve``'s unwrapped phase (:func:`phase_deg` from 0.1 Hz up) at its frequency, so the
+    points sit on the curve they were fitted with, not a turn away."""
+    f_hz = np.asarray(f_hz, dtype=float)
+    lo = min(0.1, float(np.min(f_hz))) if f_hz.size else 0.1
+    grid = np.logspace(math.log10(lo), math.log10(max(10.0, float(np.max(f_hz, initial=lo)))),
+                       2000)
+    ref = np.interp(f_hz, grid, phase_deg(curve.freqresp(2 * np.pi * grid)))
+    raw = np.degrees(np.angle(points))
+    return raw + 360.0 * np.round((ref - raw) / 360.0)
+
+
+def closed_loop_bode(tf: TransferFunction, curves: list[ClosedLoopCurves]) -> Any:
+    """Magnitude (dB) and, under it on the same frequency axis, phase (deg) of the open loop
+    and of each preset's FVI points, fitted model, predicted LQG and the paper's closed loop
+    (a matplotlib Figure; the caller closes it)."""
+    plt = pyplot()
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 8), sharex=True)
+    f = np.logspace(-1, 1, 600)
+    w = 2 * np.pi * f
+
+    def curve(sys_tf: TransferFunction, style: str, color: str, label: str) -> None:
+        h = sys_tf.freqresp(w)
+        ax_m.semilogx(f, 20 * np.log10(np.abs(h)), style, color=color, label=label)
+        ax_p.semilogx(f, phase_deg(h), style, color=color, label=label)
+
+    curve(tf, '-', 'k', 'open loop, identified')
+    for c in curves:
+        color = 'tab:blue' if c.preset == 'moderate' else 'tab:red'
+        label = f'{c.preset}: FVI points'
+        ax_m.semilogx(c.f_hz, 20 * np.log10(np.abs(c.points)), 'o', color=color, ms=4,
+                      label=label)
+        ax_p.semilogx(c.f_hz, aligned_phase_deg(c.points, c.f_hz, c.fitted), 'o',
+                      color=color, ms=4, label=label)
+        curve(c.fitted, '--', color, f'{c.preset}: fitted to the points')
+        curve(c.predicted, '-', color, f'{c.preset}: predicted LQG')
+        curve(c.paper, ':', color, f'paper {c.paper_name}')
+    ax_m.set_ylabel('magnitude (dB, deg per kN*m)')
+    ax_p.set_ylabel('phase (deg)')
+    ax_p.set_xlabel('frequency (Hz)')
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which='both', alpha=0.3)
+    ax_m.legend(fontsize=7)
+    ax_m.set_title('Closed loop: FVI points, fit, prediction, paper (cf. figures 7-9)',
+                   fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def closed_loop_section(out: Path, tf: TransferFunction, results: list[PresetResult],
                         ident: Identification, numbers: dict) -> list[str]:
     """Measured closed loops beside the prediction and the paper's T_m, T_a."""
@@ -216,18 +312,14 @@ def closed_loop_section(out: Path, tf: TransferFunction, results: list[PresetRes
              '| preset | measured peak (dB) at Hz | predicted LQG peak | paper | reduction vs '
              'open loop (% of dB / % of magnitude) | paper (% of dB) |',
              '|---|---|---|---|---|---|']
-    fig, ax = plt.subplots(figsize=(8, 5))
-    f = np.logspace(-1, 1, 600)
-    ax.semilogx(f, 20 * np.log10(np.abs(tf.freqresp(2 * np.pi * f))), 'k', label='open loop, '
-                'identified')
+    curves: list[ClosedLoopCurves] = []
     for r in results:
         folder = ident.closed_loop.get(r.preset)
         if folder is None:
             continue
-        c = 'tab:blue' if r.preset == 'moderate' else 'tab:red'
         pts = read_points_csv(folder / 'points.csv')
         fk = np.array([q.f_hz for q in pts])
-        mag = np.array([abs(q.g) for q in pts]) * TO_PAPER
+        g = np.array([TO_PAPER * q.g for q in pts], dtype=np.complex128)
         measured = load_model(folder / 'model.yaml').si().scaled(TO_PAPER)
         pm, fm = peak(measured)
         pp, fpp = peak(r.closed_loop)
@@ -240,22 +332,16 @@ def closed_loop_section(out: Path, tf: TransferFunction, results: list[PresetRes
                      f'{paper.PEAK_REDUCTION_DB_PERCENT[r.preset]} |')
         numbers[f'closed_loop_{r.preset}'] = {'peak_db': dbm, 'peak_hz': fm,
                                               'predicted_peak_db': 20 * math.log10(pp)}
-        ax.semilogx(fk, 20 * np.log10(mag), 'o', color=c, ms=4,
-                    label=f'{r.preset}: FVI points')
-        ax.semilogx(f, 20 * np.log10(np.abs(r.closed_loop.freqresp(2 * np.pi * f))), '-',
-                    color=c, label=f'{r.preset}: predicted LQG')
-        ax.semilogx(f, 20 * np.log10(np.abs(ref.freqresp(2 * np.pi * f))), ':', color=c,
-                    label=f'paper {"T_m" if r.preset == "moderate" else "T_a"}')
-    ax.set_xlabel('frequency (Hz)')
-    ax.set_ylabel('magnitude (dB, deg per kN*m)')
-    ax.grid(True, which='both', alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title('Closed loop: FVI points, prediction, paper (cf. figures 7-9)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out / 'closed_loop_bode.png', dpi=110)
-    plt.close(fig)
+        curves.append(ClosedLoopCurves(r.preset, fk, g, measured, r.closed_loop, ref,
+                                       'T_m' if r.preset == 'moderate' else 'T_a'))
+    fig = closed_loop_bode(tf, curves)
+    try:
+        fig.savefig(out / 'closed_loop_bode.png', dpi=110)
+    finally:
+        plt.close(fig)
     lines += ['', 'Measured peak: of the model fitted to the closed-loop points (1 zero, 4 '
-              'poles, as the paper\'s eq. 11-12).', '',
+              'poles, as the paper\'s eq. 11-12). Phase: the points are placed within half a '
+              'turn of the fitted model\'s phase.', '',
               '![closed-loop Bode](closed_loop_bode.png)', '']
     lines += step_figure(out, tf, results)
     return lines
