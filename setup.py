@@ -25,6 +25,7 @@ TOOLS = {
     'his_fvi_analyze': 'his_control.analysis.fvi_report:main',
     'his_drop_report': 'his_control.analysis.drop_report:main',
     'his_lvdt_calibrate': 'his_control.analysis.lvdt_calibrate:main',
+    'his_model_promote': 'his_control.analysis.model_promote:main',
 }
 
 setup(
