@@ -396,12 +396,17 @@ def _notes(models: Path, target: Path, relative: str, sha: str, model: PlantMode
         prov = doc.get('provenance') if isinstance(doc, Mapping) else None
         if isinstance(prov, Mapping) and prov.get('sha256') == sha:
             notes.append(f'{p.name} holds the same source (sha256 {sha[:12]}...)')
+    n = len(model.tf.den) - 1
+    changed = {}
     for e in edits:
         old = _old_model(e.old_value, config_dir)
-        if old is not None and len(old.tf.den) != len(model.tf.den):
-            notes.append(f'{e.path.name}: the model\'s order changes ({len(old.tf.den) - 1} '
-                         f'to {len(model.tf.den) - 1} poles): restart the node, a running '
-                         'controller refuses another order')
+        if old is not None and len(old.tf.den) - 1 != n:
+            changed[e.path.name] = len(old.tf.den) - 1
+    if changed:
+        was = ', '.join(f'{k} {v}' for k, v in changed.items())
+        notes.append(f'the model has {n} pole(s), the one it replaces had another number '
+                     f'({was}): restart the nodes (a running lqr_controller refuses a model '
+                     'of another order)')
     found = node_lookup(relative, target)
     if found != target:
         how = f'HIS_CONTROL_SHARE={config_dir.parent} or ' if config_dir.name == 'config' \

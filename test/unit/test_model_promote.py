@@ -156,6 +156,9 @@ def _two_lines(cfg: Path) -> None:
     ('not yaml', 'model refused'),
     ('missing key', 'missing key(s) den'),
     ('unstable', 'unstable model (2 pole(s) with Re >= 0'),
+    ('biproper', 'the controller cannot design on the model (moderate): LQR design needs a '
+                 'strictly proper plant'),
+    ('bad preset', 'config folder'),
     ('no estimator file', 'has no roll_estimator.yaml'),
     ('no model_file line', 'no "model_file: <path>" line to edit'),
     ('two model_file lines', '2 "model_file:" lines where exactly one is edited'),
@@ -173,6 +176,12 @@ def test_refusals_leave_the_config_folder_as_it_was(
         source.write_text('num: [1.0]\ninput_unit: N*m\noutput_unit: rad\n')
     elif case == 'unstable':
         _fvi_model(source, den=(1.0, -1.55, 176.5))
+    elif case == 'biproper':
+        source.write_text('num: [1.0, 1.0]\nden: [1.0, 2.0]\ninput_unit: N*m\n'
+                          'output_unit: rad\n')
+    elif case == 'bad preset':
+        path = cfg / 'lqr_controller.yaml'
+        path.write_text(path.read_text().replace('preset: moderate ', 'preset: gentle   '))
     elif case == 'no estimator file':
         (cfg / 'roll_estimator.yaml').unlink()
     elif case == 'no model_file line':
@@ -228,6 +237,18 @@ def test_a_folder_the_nodes_do_not_look_in_is_said(tmp_path: Path,
     notes = [line for line in capsys.readouterr().out.splitlines() if 'note:' in line]
     assert len(notes) == 1 and f'HIS_CONTROL_SHARE={tmp_path}' in notes[0]
     assert f'the working folder {cfg}' in notes[0]
+
+
+def test_a_model_of_another_order_is_said(share: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    source = tmp_path / 'first_order.yaml'
+    source.write_text('num: [0.5]\nden: [1.0, 2.0]\ninput_unit: N*m\noutput_unit: rad\n')
+    assert main([str(source), '--config', str(share / 'config')]) == 0
+    notes = [line for line in capsys.readouterr().out.splitlines() if 'note:' in line]
+    assert notes == ['his_model_promote: note: the model has 1 pole(s), the one it replaces '
+                     'had another number (roll_estimator.yaml 2, lqr_controller.yaml 2): '
+                     'restart the nodes (a running lqr_controller refuses a model of another '
+                     'order)']
 
 
 def test_edit_model_line_keeps_quotes_comments_and_line_endings() -> None:
