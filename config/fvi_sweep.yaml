@@ -55,3 +55,29 @@ fvi_sweep:
       allow_unstable: false      # true: write an unstable fit anyway
       allow_overparameterised: false  # true: write a fit of more coefficients than the
                                       # points can check (2 N < 1.5 p)
+    # For a rig nobody has identified (off by default: the sweep runs as configured above).
+    ranging:
+      enabled: false             # true: probe first, then size the sweep from the probe
+      probe_count: 5             # probe frequencies (stepped) / lines (multisine), log-spaced
+      probe_amplitude_nm: 1.0    # probe moment (amplitude / multisine peak): small, the rig
+                                 # is unknown; a probe roll beyond roll_limit_deg aborts
+      probe_periods: 2           # whole periods each probe line is measured over
+      probe_rounds: 3            # a probe too weak to fit runs again at up to 10x the moment
+                                 # (its largest line at target_roll_deg), this often at most
+      target_roll_deg: 1.0       # each line (stepped) / the multisine's peak sized for this
+      limit_margin: 0.5          # the roll predicted with |G| + 2 u(G) of the probe's fit
+                                 # stays within (1 - margin) roll_limit_deg
+      max_amplitude_nm: 50.0     # never more moment (roll_actuator clamps at 100 N*m)
+      min_snr_db: 40.0           # every line's SNR predicted from the probe's noise: the
+                                 # moment is raised (within the limits), then the window
+      max_measure_s: 20.0        # lengthened up to this long
+      settle_time_constants: 8.0 # settle >= this many 1/(zeta w_n) of the probe fit's least
+                                 # damped pole (0: settle_min_s alone)
+    # After the first pass: lines around the resonance until it is known (off by default).
+    refine:
+      enabled: false             # true: extra passes of lines where the fit is least sure
+      wn_tolerance_pct: 0.1      # done when 2 u(f_n) <= this % of f_n
+      damping_tolerance_pct: 2.0 # and 2 u(zeta) <= this % of zeta
+      max_passes: 3              # else at most this many extra passes (the report says so)
+      lines_per_pass: 4          # lines added per pass
+      span_bandwidths: 3.0       # within this many half-power half-bandwidths (zeta f_n)

@@ -22,14 +22,15 @@ conditioned:
 Weights ``v_i``: ``sqrt(2) / u_i`` (``weighting='uncertainty'``, the maximum-likelihood choice for
 complex Gaussian errors), ``1 / |G_i|`` (``'relative'``) or 1 (``'none'``). The result
 reports the rms relative complex error ``sqrt(mean |G(j w_i) / G_i - 1|^2)``, the poles with
-their natural frequencies and damping, the DC gain and coefficient standard uncertainties
-``sqrt(diag((J^T J)^-1) chi2_red)``. :meth:`FitResult.to_model` gives the project's
+their natural frequencies and damping, the DC gain, the coefficients' covariance
+``(J^T J)^-1 chi2_red`` (linearised at the solution; ``FitResult.cov``) and their standard
+uncertainties, the square roots of its diagonal. :meth:`FitResult.to_model` gives the project's
 :class:`~his_control.core.model_io.PlantModel`, metrics in ``extra``.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -110,7 +111,13 @@ class PoleInfo:
 
 @dataclass(frozen=True)
 class FitResult:
-    """The fitted model (in the data's units) and how well it fits."""
+    """The fitted model (in the data's units) and how well it fits.
+
+    ``cov`` (p, p): covariance of the free coefficients in the order
+    ``[b_m .. b_0, a_{n-1} .. a_0]`` (``tf.num`` then ``tf.den[1:]``, data units), linearised
+    at the solution and scaled by the reduced chi-square; ``num_std`` and ``den_std`` are the
+    square roots of its diagonal (``den_std[0]``, the monic 1, is exact).
+    """
 
     tf: TransferFunction
     params: FitParams
@@ -122,6 +129,7 @@ class FitResult:
     converged: bool
     num_std: tuple[float, ...]
     den_std: tuple[float, ...]
+    cov: FloatArray = field(default_factory=lambda: np.zeros((0, 0)), compare=False)
 
     def poles(self) -> list[PoleInfo]:
         """Poles sorted by natural frequency; a complex pair is listed once (Im > 0)."""
@@ -312,9 +320,9 @@ def fit_tf(omega_rad_s: FloatArray, response: ComplexArray, std: FloatArray | No
     J = jacobian(theta)
     try:
         cov = np.linalg.pinv(J.T @ J) * max(chi2_red, np.finfo(float).tiny)
-        std_scaled = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
-        std_scaled = np.full(theta.size, np.nan)
+        cov = np.full((theta.size, theta.size), np.nan)
+    std_scaled = np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
     # Undo the frequency scaling: with s' = s / w_s, multiplying B' and A' by w_s^n makes the
     # denominator monic in s, so b_k = b'_k w_s^(n-k), a_k = a'_k w_s^(n-k).
@@ -324,6 +332,10 @@ def fit_tf(omega_rad_s: FloatArray, response: ComplexArray, std: FloatArray | No
     a_s = theta[m + 1:] * scale_a
     num = b_s[::-1]
     den = np.concatenate([[1.0], a_s[::-1]])
+    # The covariance of the unscaled coefficients, in the order of tf.num then tf.den[1:].
+    scale = np.r_[scale_b, scale_a]
+    order = np.r_[np.arange(m, -1, -1), m + 1 + np.arange(n - 1, -1, -1)]
+    cov_out = (cov * np.outer(scale, scale))[np.ix_(order, order)]
     tf = TransferFunction.from_coefficients(num, den)
     model = tf.freqresp(omega)
     rel = np.abs(model / g - 1.0)
@@ -332,4 +344,5 @@ def fit_tf(omega_rad_s: FloatArray, response: ComplexArray, std: FloatArray | No
         max_rel_error=float(np.max(rel)), chi2_reduced=chi2_red, n_points=int(omega.size),
         evaluations=int(sol.nfev), converged=bool(sol.success),
         num_std=tuple(float(x) for x in (std_scaled[:m + 1] * scale_b)[::-1]),
-        den_std=(0.0,) + tuple(float(x) for x in (std_scaled[m + 1:] * scale_a)[::-1]))
+        den_std=(0.0,) + tuple(float(x) for x in (std_scaled[m + 1:] * scale_a)[::-1]),
+        cov=cov_out)

@@ -39,8 +39,8 @@ def run_on_rig(session: FviSession, rig: RigSimulator, max_rig_s: float | None =
     The moment is offered every ``physics_rate / publish_rate`` physics steps and held by the
     rig; the roll (from the LVDT voltages, or the true roll with ``truth``) is fed at the rig's
     publish rate, and every sample goes to ``observer``. After the end the loop goes on for
-    ``tail_s`` (commands zero). ``max_rig_s`` (default: plan length + start timeout + 60 s)
-    bounds the run: ConfigError beyond it.
+    ``tail_s`` (commands zero). ``max_rig_s`` (default: plan length + start timeout + 60 s,
+    the plan as it grows stage by stage) bounds the run: ConfigError beyond it.
     """
     p = rig.params
     ratio = p.physics_rate_hz / session.params.publish_rate_hz
@@ -49,8 +49,12 @@ def run_on_rig(session: FviSession, rig: RigSimulator, max_rig_s: float | None =
         raise ConfigError(f'publish_rate_hz={session.params.publish_rate_hz} must divide the '
                           f'rig physics_rate_hz={p.physics_rate_hz}')
     sample_every = p.steps_per_publish
-    limit = max_rig_s if max_rig_s is not None else \
-        session.plan.duration_ns / NS + session.params.start_timeout_s + 60.0
+
+    def limit() -> float:
+        if max_rig_s is not None:
+            return max_rig_s
+        return session.plan.duration_ns / NS + session.params.start_timeout_s + 60.0
+
     t_begin = rig.t_ns
     t_end: int | None = None
     elapsed = 0.0
@@ -72,7 +76,7 @@ def run_on_rig(session: FviSession, rig: RigSimulator, max_rig_s: float | None =
         if t_end is None and session.finished:
             t_end = rig.t_ns + int(round(tail_s * NS))
             elapsed = (rig.t_ns - t_begin) / NS
-        if t_end is None and (rig.t_ns - t_begin) / NS > limit:
-            raise ConfigError(f'the sweep did not finish within {limit:.0f} s of rig time '
+        if t_end is None and k % sample_every == 0 and (rig.t_ns - t_begin) / NS > limit():
+            raise ConfigError(f'the sweep did not finish within {limit():.0f} s of rig time '
                               f'(state {session.state})')
     return elapsed

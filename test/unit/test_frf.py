@@ -514,6 +514,27 @@ def test_a_plan_goes_through_json_unchanged(excitation: str) -> None:
     assert plan_from_json(plan_to_json(plan)) == plan
 
 
+@pytest.mark.parametrize('excitation', ['stepped', 'multisine'])
+def test_a_staged_plan_goes_through_json_unchanged(excitation: str) -> None:
+    # A plan as ranging and refinement grow it: the probe (kind probe), the sweep after it,
+    # a refinement line; every kind and time comes back exactly.
+    from his_control.core.fvi import PROBE, REFINE, plan_from_json, plan_to_json, probe_plan
+    from his_control.core.fvi.excitation import extended, shifted, sine_segment
+    p = from_flat(FviParams, {'excitation': excitation, 'count': 12, 'ranging.enabled': True})
+    plan = probe_plan(p)
+    sweep = build_plan(p).segments
+    at = plan.duration_ns + 12_345
+    plan = extended(plan, tuple(shifted(seg, len(plan.segments) + i, at)
+                                for i, seg in enumerate(sweep)))
+    plan = extended(plan, (sine_segment(p, len(plan.segments), REFINE, 2.1 + 1e-13, 9, 857,
+                                        17.25, plan.duration_ns, 11.5),))
+    kinds = {seg.kind for seg in plan.segments}
+    assert kinds == {PROBE, REFINE, 'sine' if excitation == 'stepped' else 'multisine'}
+    back = plan_from_json(plan_to_json(plan))
+    assert back == plan
+    assert [seg.kind for seg in back.segments] == [seg.kind for seg in plan.segments]
+
+
 @pytest.mark.parametrize('text, why', [
     ('', 'not an excitation plan'),
     ('{"kind": "stepped", "sample_rate_hz": 200, "segments": []}', 'no segments'),

@@ -12,9 +12,15 @@ number of samples at the measurement rate ``fs`` (no leakage):
 Each segment: raised-cosine ramp in, settle (the transient dies), the window of ``M`` whole
 periods, ramp out. The moment (N·m) is ``u(t) = e(t) sum_k a_k sin(w_k (t - t_w) + phi_k)``
 with ``t_w`` the window start and ``e`` the envelope (0 -> 1 -> 0).
+
+A segment's ``kind`` says what it is for (:data:`SEGMENT_KINDS`): ``sine`` and ``multisine``
+(the sweep), ``probe`` (amplitude ranging's short probe before the sweep, never fitted) and
+``refine`` (a line added around the resonance after the first pass). Which points enter the
+fit is decided by the kind alone (:func:`fitted`): every segment's but the probe's.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -27,6 +33,13 @@ from his_control.core.fvi.params import FviParams
 from his_control.core.units import NS
 
 FloatArray = NDArray[np.float64]
+
+#: The probe of amplitude ranging: measured, reported, never fitted.
+PROBE = 'probe'
+#: A line added by the refinement around the resonance (fitted with the sweep's).
+REFINE = 'refine'
+#: Every kind a segment can be: the sweep's two, the probe, the refinement's lines.
+SEGMENT_KINDS = ('sine', 'multisine', PROBE, REFINE)
 
 
 @dataclass(frozen=True)
@@ -79,6 +92,20 @@ class Segment:
         """Rig time the segment takes (s)."""
         return (self.end_ns - self.start_ns) / NS
 
+    def peak_nm(self) -> float:
+        """Largest |u| of the segment (N·m; sampled finely over one base period)."""
+        n = max(64, 8 * self.samples // max(self.periods, 1))
+        tau = np.arange(n) / (n * self.base_hz)
+        u = sum(a * np.sin(2 * np.pi * f * tau + p) for f, a, p in
+                zip(self.lines_hz, self.amplitudes_nm, self.phases_rad))
+        return float(np.max(np.abs(u)))
+
+
+def fitted(seg: Segment) -> bool:
+    """True when the points of ``seg`` enter the fit: every kind but the probe's (its lines
+    were measured at another, smaller amplitude, to size the sweep)."""
+    return seg.kind != PROBE
+
 
 @dataclass(frozen=True)
 class ExcitationPlan:
@@ -100,47 +127,88 @@ class ExcitationPlan:
 
     def peak_moment_nm(self) -> float:
         """Largest |u| of any segment (sampled finely over one window)."""
-        peak = 0.0
-        for seg in self.segments:
-            n = max(64, 8 * seg.samples // max(seg.periods, 1))
-            tau = np.arange(n) / (n * seg.base_hz)
-            u = sum(a * np.sin(2 * np.pi * f * tau + p) for f, a, p in
-                    zip(seg.lines_hz, seg.amplitudes_nm, seg.phases_rad))
-            peak = max(peak, float(np.max(np.abs(u))))
-        return peak
+        return max((seg.peak_nm() for seg in self.segments), default=0.0)
 
 
-def _s_to_ns(t_s: float) -> int:
+def s_to_ns(t_s: float) -> int:
+    """Seconds to whole nanoseconds (rounded)."""
     return int(round(t_s * NS))
 
 
-def stepped_plan(params: FviParams) -> ExcitationPlan:
-    """One segment per log-spaced frequency, each moved to ``f = M fs / N`` (module doc)."""
-    fs = params.sample_rate_hz
-    wanted = np.geomspace(params.f_min_hz, params.f_max_hz, params.count)
-    segments: list[Segment] = []
-    cursor = 0
+def quantised_line(f_req: float, periods: int, fs: float) -> tuple[float, int]:
+    """The frequency nearest ``f_req`` with ``periods`` whole periods in whole samples at
+    ``fs``, and those samples: ``N = round(M fs / f_req)``, ``f = M fs / N``."""
+    samples = int(round(periods * fs / f_req))
+    return periods * fs / samples, samples
+
+
+def line_periods(params: FviParams, f_req: float) -> int:
+    """Whole periods a stepped line at ``f_req`` is measured over: ``measure_periods``, and
+    enough for ``measure_min_s``."""
+    return max(params.measure_periods, math.ceil(params.measure_min_s * f_req - 1e-9))
+
+
+def sine_segment(params: FviParams, index: int, kind: str, f: float, periods: int,
+                 samples: int, amplitude_nm: float, start_ns: int,
+                 settle_min_s: float | None = None) -> Segment:
+    """One sine of ``periods`` periods in ``samples`` samples (``f`` quantised) from
+    ``start_ns``: ramp in, settle (``settle_periods``, and ``settle_min_s``: the parameter's
+    unless given), the window, ramp out (module doc)."""
+    floor = params.settle_min_s if settle_min_s is None else settle_min_s
+    ramp = s_to_ns(min(params.ramp_periods / f, params.ramp_max_s))
+    settle = s_to_ns(max(params.settle_periods / f, floor))
+    w0 = start_ns + ramp + settle
+    w1 = w0 + s_to_ns(samples / params.sample_rate_hz)
+    return Segment(index, kind, (float(f),), (float(amplitude_nm),), (0.0,), float(f),
+                   periods, samples, start_ns, ramp, w0, w1, w1 + ramp)
+
+
+def stepped_lines(params: FviParams) -> list[tuple[float, int, int]]:
+    """The stepped sweep's lines: (frequency, periods, samples) of each log-spaced
+    frequency moved to ``f = M fs / N``; a request that falls on a line already taken is
+    dropped."""
+    out: list[tuple[float, int, int]] = []
     used: set[int] = set()
-    for f_req in wanted:
-        periods = max(params.measure_periods, math.ceil(params.measure_min_s * f_req - 1e-9))
-        samples = int(round(periods * fs / f_req))
-        f = periods * fs / samples
+    for f_req in np.geomspace(params.f_min_hz, params.f_max_hz, params.count):
+        periods = line_periods(params, float(f_req))
+        f, samples = quantised_line(float(f_req), periods, params.sample_rate_hz)
         key = round(f * 1e9)
         if key in used:
             continue  # two requests fell on the same quantised frequency
         used.add(key)
-        ramp = _s_to_ns(min(params.ramp_periods / f, params.ramp_max_s))
-        settle = _s_to_ns(max(params.settle_periods / f, params.settle_min_s))
-        window = _s_to_ns(samples / fs)
-        start = cursor
-        w0 = start + ramp + settle
-        w1 = w0 + window
-        end = w1 + ramp
-        segments.append(Segment(len(segments), 'sine', (float(f),),
-                                (params.amplitude_nm,), (0.0,), float(f), periods, samples,
-                                start, ramp, w0, w1, end))
-        cursor = end
-    return ExcitationPlan('stepped', tuple(segments), fs)
+        out.append((f, periods, samples))
+    return out
+
+
+def stepped_plan(params: FviParams) -> ExcitationPlan:
+    """One segment per log-spaced frequency, each moved to ``f = M fs / N`` (module doc)."""
+    segments: list[Segment] = []
+    cursor = 0
+    for f, periods, samples in stepped_lines(params):
+        seg = sine_segment(params, len(segments), 'sine', f, periods, samples,
+                           params.amplitude_nm, cursor)
+        segments.append(seg)
+        cursor = seg.end_ns
+    return ExcitationPlan('stepped', tuple(segments), params.sample_rate_hz)
+
+
+def shifted(seg: Segment, index: int, offset_ns: int, kind: str | None = None) -> Segment:
+    """``seg`` renumbered ``index``, every time ``offset_ns`` later, optionally another
+    kind: a stage's segments placed after those already in a plan."""
+    return Segment(index, seg.kind if kind is None else kind, seg.lines_hz, seg.amplitudes_nm,
+                   seg.phases_rad, seg.base_hz, seg.periods, seg.samples,
+                   seg.start_ns + offset_ns, seg.ramp_ns, seg.window_start_ns + offset_ns,
+                   seg.window_end_ns + offset_ns, seg.end_ns + offset_ns)
+
+
+def scaled(seg: Segment, factor: float) -> Segment:
+    """``seg`` with every line's amplitude times ``factor``."""
+    return dataclasses.replace(seg, amplitudes_nm=tuple(a * factor for a in seg.amplitudes_nm))
+
+
+def extended(plan: ExcitationPlan, segments: tuple[Segment, ...]) -> ExcitationPlan:
+    """A new plan: ``plan``'s segments, then ``segments`` (already placed and numbered)."""
+    return ExcitationPlan(plan.kind, plan.segments + segments, plan.sample_rate_hz)
 
 
 def log_harmonics(h_max: int, count: int) -> list[int]:
@@ -200,11 +268,13 @@ def multisine_lines(params: FviParams) -> tuple[int, float, list[int]]:
 
 
 def check_plan(params: FviParams) -> None:
-    """ConfigError when no excitation plan fits ``params`` (fast: no phase optimisation)."""
-    if params.excitation == 'multisine':
-        multisine_lines(params)
-    else:
-        stepped_plan(params)
+    """ConfigError when no excitation plan fits ``params`` (fast: no phase optimisation);
+    with ranging, the probe's too."""
+    for p in (params, probe_params(params)) if params.ranging.enabled else (params,):
+        if p.excitation == 'multisine':
+            multisine_lines(p)
+        else:
+            stepped_plan(p)
 
 
 def multisine_plan(params: FviParams) -> ExcitationPlan:
@@ -216,9 +286,9 @@ def multisine_plan(params: FviParams) -> ExcitationPlan:
     unit = np.sin(2 * np.pi * f0 * np.outer(tau, harmonics) + phases).sum(axis=1)
     a = params.amplitude_nm / float(np.max(np.abs(unit)))
     periods = max(params.measure_periods, math.ceil(params.measure_min_s * f0 - 1e-9))
-    ramp = _s_to_ns(min(params.ramp_periods / f0, params.ramp_max_s))
-    settle = _s_to_ns(params.settle_min_s)
-    window = _s_to_ns(periods * n0 / fs)
+    ramp = s_to_ns(min(params.ramp_periods / f0, params.ramp_max_s))
+    settle = s_to_ns(params.settle_min_s)
+    window = s_to_ns(periods * n0 / fs)
     w0 = ramp + settle
     seg = Segment(0, 'multisine', tuple(float(h * f0) for h in harmonics),
                   tuple(a for _ in harmonics), tuple(float(p) for p in phases), float(f0),
@@ -231,6 +301,22 @@ def build_plan(params: FviParams) -> ExcitationPlan:
     if params.excitation == 'multisine':
         return multisine_plan(params)
     return stepped_plan(params)
+
+
+def probe_params(params: FviParams) -> FviParams:
+    """What amplitude ranging's probe runs with: the sweep's excitation, band and timing,
+    ``ranging.probe_count`` lines at ``ranging.probe_amplitude_nm`` measured over
+    ``ranging.probe_periods`` periods."""
+    r = params.ranging
+    return dataclasses.replace(params, count=r.probe_count, amplitude_nm=r.probe_amplitude_nm,
+                               measure_periods=r.probe_periods)
+
+
+def probe_plan(params: FviParams) -> ExcitationPlan:
+    """The probe (:func:`probe_params`), every segment of kind ``probe``."""
+    plan = build_plan(probe_params(params))
+    return ExcitationPlan(plan.kind, tuple(shifted(s, s.index, 0, PROBE)
+                                           for s in plan.segments), plan.sample_rate_hz)
 
 
 #: The fields of a segment in :func:`plan_to_json`, in order.
@@ -267,6 +353,9 @@ def plan_from_json(text: str) -> ExcitationPlan:
             start, ramp, w0, w1, end = times
             if not (0 <= start <= w0 < w1 <= end and ramp >= 0):
                 raise ValueError(f'segment {f["index"]}: its times are out of order')
+            if f['kind'] not in SEGMENT_KINDS:
+                raise ValueError(f'segment {f["index"]}: kind {f["kind"]!r} is none of '
+                                 f'{", ".join(SEGMENT_KINDS)}')
             segments.append(Segment(int(f['index']), str(f['kind']), lines, amps, phases,
                                     float(f['base_hz']), int(f['periods']),
                                     int(f['samples']), start, ramp, w0, w1, end))

@@ -20,6 +20,65 @@ UNITS = {'si': ('N*m', 'rad'), 'paper': ('kN*m', 'deg')}
 
 
 @dataclass(frozen=True)
+class RangingParams(Params):
+    """Amplitude ranging: a short probe sizes the sweep for a rig nobody has identified
+    (:mod:`his_control.core.fvi.ranging`)."""
+
+    enabled: bool = param(False, 'probe the rig first (a few lines at probe_amplitude_nm), '
+                          'then size each line (stepped) or the peak (multisine) from the '
+                          "probe's fit and noise; off: amplitude_nm as given")
+    probe_count: int = param(5, 'probe frequencies (stepped) or lines (multisine), '
+                             'log-spaced over the band', lo=2, hi=100)
+    probe_amplitude_nm: float = param(1.0, 'probe moment: sine amplitude (stepped) or peak '
+                                      '(multisine); small: the rig is unknown', lo=0.0,
+                                      lo_open=True, hi=1e6)
+    probe_periods: int = param(2, 'whole periods each probe line is measured over', lo=2,
+                               hi=100000)
+    probe_rounds: int = param(3, 'probe rounds at most: a probe too weak to fit (too few '
+                              'lines above the noise) is run again at up to 10 times its '
+                              'moment, for target_roll_deg on its largest line, within '
+                              'max_amplitude_nm', lo=1, hi=20)
+    target_roll_deg: float = param(1.0, 'roll amplitude each line (stepped), or the peak roll '
+                                   '(multisine), is sized for', lo=0.0, lo_open=True, hi=90.0)
+    limit_margin: float = param(0.5, "the roll predicted with the probe fit's upper bound "
+                                '(|G| + 2 u(G)) stays within (1 - margin) roll_limit_deg',
+                                lo=0.0, hi=0.95)
+    max_amplitude_nm: float = param(50.0, 'never more moment than this (sine amplitude or '
+                                    'multisine peak), whatever the probe says', lo=0.0,
+                                    lo_open=True, hi=1e6)
+    min_snr_db: float = param(40.0, "each line's SNR, 20 log10(|G| / u(G)) predicted from the "
+                              "probe's noise, at least this: the amplitude is raised (within "
+                              'the limits), then the window lengthened', lo=-100.0, hi=200.0)
+    max_measure_s: float = param(20.0, 'a window is lengthened for min_snr_db up to this long '
+                                 '(s)', lo=0.0, hi=1e5)
+    settle_time_constants: float = param(8.0, 'settle at least this many time constants '
+                                         '1 / (zeta w_n) of the least damped pole the probe '
+                                         'found (e^-8: 3e-4 of the transient left); 0: '
+                                         'settle_min_s alone', lo=0.0, hi=1000.0)
+
+
+@dataclass(frozen=True)
+class RefineParams(Params):
+    """Refinement: extra lines around the resonance after the first pass, until its natural
+    frequency and damping are known within tolerance (:mod:`his_control.core.fvi.refine`)."""
+
+    enabled: bool = param(False, 'after the sweep, add lines around the resonance where the '
+                          "fit's uncertainty is largest, pass after pass, until within "
+                          'tolerance or max_passes')
+    wn_tolerance_pct: float = param(0.1, 'done when the natural frequency is known within '
+                                    'this (expanded uncertainty, 2 standard uncertainties, '
+                                    '% of f_n)', lo=0.0, lo_open=True, hi=100.0)
+    damping_tolerance_pct: float = param(2.0, 'and the damping ratio within this (2 standard '
+                                         'uncertainties, % of zeta)', lo=0.0, lo_open=True,
+                                         hi=1000.0)
+    max_passes: int = param(3, 'at most this many extra passes; then the report says the '
+                            'tolerance was not reached', lo=1, hi=100)
+    lines_per_pass: int = param(4, 'lines added per pass', lo=1, hi=100)
+    span_bandwidths: float = param(3.0, 'lines within this many half-power half-bandwidths '
+                                   '(zeta f_n) of the natural frequency', lo=0.1, hi=1000.0)
+
+
+@dataclass(frozen=True)
 class FviParams(Params):
     """The forced vibration identification (the sweep and the offline analysis)."""
 
@@ -71,6 +130,8 @@ class FviParams(Params):
     reference_model: str = param('', 'model file drawn beside the fit and compared '
                                  '(empty: none)')
     fit: FitParams = nested(FitParams)
+    ranging: RangingParams = nested(RangingParams)
+    refine: RefineParams = nested(RefineParams)
 
     def check(self) -> None:
         if self.f_max_hz < self.f_min_hz:
@@ -82,3 +143,17 @@ class FviParams(Params):
             if self.f_max_hz >= 0.25 * rate:
                 raise ConfigError(f'f_max_hz={self.f_max_hz} needs {name} above '
                                   f'{4.0 * self.f_max_hz} (4 samples a period or more)')
+        r = self.ranging
+        if r.enabled:
+            safe = self.roll_limit_deg * (1.0 - r.limit_margin)
+            if r.target_roll_deg > safe:
+                raise ConfigError(f'ranging.target_roll_deg={r.target_roll_deg} is beyond '
+                                  f'{safe:g} deg, what roll_limit_deg={self.roll_limit_deg} '
+                                  f'leaves with ranging.limit_margin={r.limit_margin}')
+            if r.probe_amplitude_nm > r.max_amplitude_nm:
+                raise ConfigError(f'ranging.probe_amplitude_nm={r.probe_amplitude_nm} '
+                                  f'exceeds ranging.max_amplitude_nm={r.max_amplitude_nm}')
+            over = self.fit.overparameterised(r.probe_count)
+            if over:
+                raise ConfigError(f'ranging.probe_count={r.probe_count}: the probe is fitted '
+                                  f'with the sweep\'s orders: {over}')

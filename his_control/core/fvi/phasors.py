@@ -147,7 +147,9 @@ class FrfPoint:
     """One identified point: ``g`` = Y/U (output units per input unit) at ``f_hz``.
 
     ``std``: complex standard uncertainty of ``g`` (same units); ``coherence`` over the
-    periods; amplitudes of the input and output lines; ``segment`` it came from.
+    periods; amplitudes of the input and output lines; ``segment`` it came from and that
+    segment's ``kind`` ('probe' points are never fitted; '' when not known, e.g. an old
+    points file).
     """
 
     f_hz: float
@@ -159,6 +161,7 @@ class FrfPoint:
     periods: int
     samples: int
     segment: int = 0
+    kind: str = ''
 
     @property
     def omega_rad_s(self) -> float:
@@ -225,4 +228,4 @@ def estimate_segment(seg: Segment, plan_start_ns: int, inp: Signal,
     std = np.sqrt(Y.std ** 2 + np.abs(g) ** 2 * U.std ** 2) / np.abs(U.values)
     return [FrfPoint(float(lines[k]), complex(g[k]), float(std[k]), float(coherence[k]),
                      float(abs(U.values[k])), float(abs(Y.values[k])), seg.periods, Y.samples,
-                     seg.index) for k in range(lines.size)]
+                     seg.index, seg.kind) for k in range(lines.size)]

@@ -2,6 +2,13 @@
 
 ``command(t)`` gives the moment to apply, ``on_roll(t, roll)`` takes measurements and checks the
 safety limit, ``drain_events()`` says what happened. A node or a simulation loop drives it.
+
+With ``ranging`` or ``refine`` enabled the sweep runs in stages (:mod:`.stages`): when every
+segment so far is estimated the session asks its :class:`~.stages.StagePlanner` for the next
+stage and replaces ``plan`` by a new plan holding the old segments and the new ones, times
+from the same ``plan_start_ns``. So ``plan`` always holds every segment that ran (and those
+still to run), and which of their points are fitted follows from their kinds alone
+(:func:`~.excitation.fitted`).
 """
 from __future__ import annotations
 
@@ -9,10 +16,11 @@ import math
 from dataclasses import dataclass
 
 from his_control.core.units import NS
-from his_control.core.errors import ConfigError, SampleError
-from his_control.core.fvi.excitation import ExcitationPlan, build_plan
+from his_control.core.errors import ConfigError, HisControlError, SampleError
+from his_control.core.fvi.excitation import ExcitationPlan, extended
 from his_control.core.fvi.params import FviParams
 from his_control.core.fvi.phasors import FrfPoint, Signal, estimate_segment
+from his_control.core.fvi.stages import StagePlanner, stage_of
 
 IDLE, WAITING, RUNNING, ABORTING, ABORTED, DONE = (
     'idle', 'waiting', 'running', 'aborting', 'aborted', 'done')
@@ -30,7 +38,8 @@ class FviEvent:
 
 @dataclass(frozen=True)
 class FviProgress:
-    """Where the sweep is: segment n of N (1-based; 0 before the first), time left (s)."""
+    """Where the sweep is: segment n of N (1-based; 0 before the first), time left (s),
+    the stage of the segment (probe, sweep, refine; '' before the first)."""
 
     state: str
     segment: int
@@ -41,6 +50,7 @@ class FviProgress:
     points: int
     reason: str
     peak_roll_deg: float
+    stage: str = ''
 
 
 class FviSession:
@@ -52,7 +62,9 @@ class FviSession:
     Records: ``moment`` (the FRF's input: the commands held, or a measured moment), ``roll``
     (rad), ``commands`` (what was commanded, held); ``points`` the estimates so far.
     ``roll_source``, ``moment_source``: where the roll and a measured moment come from (a
-    topic), named in the abort reasons (empty: not named).
+    topic), named in the abort reasons (empty: not named). ``plan``: the first stage's
+    (default: the probe with ranging, else the sweep ``params`` describe); ``planner``
+    decides the stages after it (module doc).
     """
 
     def __init__(self, params: FviParams, plan: ExcitationPlan | None = None, *,
@@ -60,7 +72,8 @@ class FviSession:
         self.params = params
         self._roll_on = f' on {roll_source}' if roll_source else ''
         self._moment_on = f' on {moment_source}' if moment_source else ''
-        self.plan = plan if plan is not None else build_plan(params)
+        self.planner = StagePlanner(params)
+        self.plan = plan if plan is not None else self.planner.first_plan()
         if not self.plan.segments:
             raise ConfigError('the excitation plan is empty')
         self.state = IDLE
@@ -85,6 +98,7 @@ class FviSession:
         self._abort_from = 0.0
         self._last_u = 0.0
         self._peak_roll = 0.0
+        self._seg_peak = params.amplitude_nm
         self._listeners = 0 if params.min_subscribers > 0 else None
 
     # --- driving ---------------------------------------------------------------------------
@@ -177,8 +191,10 @@ class FviSession:
         if fresh and heard:
             self.plan_start_ns = t_ns
             self.state = RUNNING
+            what = 'probe (ranging; the sweep is sized after it)' if \
+                self.planner.stage == 'probe' else f'{self.plan.kind} excitation'
             self._emit('started', 'info',
-                       f'{self.plan.kind} excitation: {len(self.plan.segments)} segment(s), '
+                       f'{what}: {len(self.plan.segments)} segment(s), '
                        f'{self.plan.duration_ns / NS:.1f} s of rig time')
         elif t_ns - (self.start_ns if self.start_ns is not None else t_ns) > \
                 self.params.start_timeout_s * NS:
@@ -237,11 +253,12 @@ class FviSession:
             left = max(0.0, (self.plan.duration_ns - (self._now - self.plan_start_ns)) / NS)
         else:
             left = 0.0
-        f = seg.lines_hz[0] if seg is not None and seg.kind == 'sine' else float('nan')
-        amp = seg.amplitudes_nm[0] if seg is not None and seg.kind == 'sine' else \
-            self.params.amplitude_nm
+        one = seg is not None and len(seg.lines_hz) == 1
+        f = seg.lines_hz[0] if seg is not None and one else float('nan')
+        amp = seg.amplitudes_nm[0] if seg is not None and one else self._seg_peak
         return FviProgress(self.state, i + 1, len(segs), f, amp, left, len(self.points),
-                           self.reason, math.degrees(self._peak_roll))
+                           self.reason, math.degrees(self._peak_roll),
+                           stage_of(seg) if seg is not None else '')
 
     # --- internals -------------------------------------------------------------------------
     def _emit(self, kind: str, level: str, message: str) -> None:
@@ -263,19 +280,36 @@ class FviSession:
             self._segment = i
             seg = segs[i]
             self._peak_roll = 0.0
+            if len(seg.lines_hz) > 1:
+                self._seg_peak = seg.peak_nm() if self.params.ranging.enabled else \
+                    self.params.amplitude_nm
             what = (f'{seg.lines_hz[0]:.4g} Hz, {seg.amplitudes_nm[0]:.3g} N*m'
-                    if seg.kind == 'sine' else
+                    if len(seg.lines_hz) == 1 else
                     f'{len(seg.lines_hz)} lines {seg.lines_hz[0]:.4g}-{seg.lines_hz[-1]:.4g} '
-                    f'Hz, peak {self.params.amplitude_nm:.3g} N*m')
+                    f'Hz, peak {self._seg_peak:.3g} N*m')
+            stage = '' if seg.kind in ('sine', 'multisine') else f'{seg.kind}, '
             left = (self.plan.duration_ns - t_off) / NS
-            self._emit('segment', 'info', f'step {i + 1}/{len(segs)}: {what}; {seg.periods} '
-                       f'periods measured; {left:.0f} s of rig time left')
+            self._emit('segment', 'info', f'step {i + 1}/{len(segs)}: {stage}{what}; '
+                       f'{seg.periods} periods measured; {left:.0f} s of rig time left')
         return segs[i].moment(t_off)
 
     def _collect(self) -> None:
-        """Estimate every segment whose window the records now cover."""
+        """Estimate every segment whose window the records now cover; when all are, plan
+        the next stage (module doc) or, with none, end once the plan's time is over."""
         if self.plan_start_ns is None or self.state not in (RUNNING,):
             return
+        while self._estimate_covered() and not self.planner.finished:
+            if not self._next_stage():
+                break
+        if self.state == RUNNING and self._pending >= len(self.plan.segments) and \
+                self.planner.finished and \
+                self._now - self.plan_start_ns >= self.plan.duration_ns:
+            self.state = DONE
+            self._emit('done', 'info', f'sweep done: {len(self.points)} point(s)')
+
+    def _estimate_covered(self) -> bool:
+        """Estimate the segments whose windows the records cover; True once all are."""
+        assert self.plan_start_ns is not None
         segs = self.plan.segments
         while self._pending < len(segs):
             seg = segs[self._pending]
@@ -283,7 +317,7 @@ class FviSession:
             have_out = bool(self.roll.t_ns) and self.roll.t_ns[-1] >= w1
             have_in = bool(self.moment.t_ns) and self.moment.t_ns[-1] >= w1
             if not (have_out and have_in):
-                break
+                return False
             try:
                 points = estimate_segment(seg, self.plan_start_ns, self.moment, self.roll)
             except SampleError as exc:
@@ -299,7 +333,21 @@ class FviSession:
                            f'{p.phase_deg:.1f} deg, coherence {p.coherence:.4f}, '
                            f'SNR {p.snr_db:.1f} dB')
             self._pending += 1
-        if self._pending >= len(segs) and \
-                self._now - self.plan_start_ns >= self.plan.duration_ns:
-            self.state = DONE
-            self._emit('done', 'info', f'sweep done: {len(self.points)} point(s)')
+        return True
+
+    def _next_stage(self) -> bool:
+        """Ask the planner for the next stage; True when it added segments. A probe that
+        sizes nothing aborts the sweep (with the ramp), saying why."""
+        assert self.plan_start_ns is not None
+        try:
+            more, notes = self.planner.next(self.plan, self.points,
+                                            self._now - self.plan_start_ns)
+        except HisControlError as exc:
+            self.abort(self._now, str(exc))
+            return False
+        for note in notes:
+            self._emit(note.kind, note.level, note.message)
+        if not more:
+            return False
+        self.plan = extended(self.plan, more)
+        return True
