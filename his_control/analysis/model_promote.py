@@ -51,6 +51,7 @@ import yaml
 
 from his_control import __version__
 from his_control.analysis.lqr_design import TO_PAPER
+from his_control.analysis.run_report import FVI_FROM_BAGS, MANIFEST, RunFolderError, load_manifest
 from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import ConfigError, HisControlError
 from his_control.core.estimation import RollEstimator, RollEstimatorParams
@@ -128,6 +129,8 @@ def find_model(source: Path) -> Path:
         raise PromoteError(f'{source}: no such file or folder')
     if (source / 'model.yaml').is_file():
         return source / 'model.yaml'
+    if (source / MANIFEST).is_file():
+        return _run_model(source)
     candidates = sorted((source / 'fvi').glob('*/model.yaml'))
     if not candidates:
         raise PromoteError(f'{source}: no model.yaml in it, nor in fvi/*/ (a his_experiment '
@@ -157,6 +160,24 @@ def find_model(source: Path) -> Path:
                 return matches[0]
     raise PromoteError(f'{source}: {len(candidates)} models ({names}) and no results.json '
                        'naming the open loop\'s: give its model.yaml')
+
+
+def _run_model(source: Path) -> Path:
+    """The open-loop model of a run folder with a manifest: the newest finished open-loop
+    stage's model as the report has it (fitted again from the stage's bag), else the one the
+    sweep node wrote."""
+    try:
+        stages = [s for s in load_manifest(source).latest()
+                  if s.kind == 'fvi' and s.label == 'open-loop']
+    except RunFolderError as exc:
+        raise PromoteError(str(exc)) from None
+    if not stages:
+        raise PromoteError(f'{source}: its run.yaml has no finished open-loop sweep')
+    stage = stages[-1]
+    for path in (source / FVI_FROM_BAGS / stage.name / 'model.yaml', source / stage.model):
+        if stage.model and path.is_file():
+            return path
+    raise PromoteError(f'{source}: the open-loop stage {stage.name} left no model.yaml')
 
 
 def check_model(path: Path) -> tuple[bytes, PlantModel, dict[str, Any]]:

@@ -1,174 +1,79 @@
-"""``his_experiment``: the paper's experiment on the simulated rig, through the node graph.
+"""``his_experiment``: the paper's experiment on the simulated or the hardware rig, through the
+node graph, every stage recorded; the report computed from the recordings.
 
-Stage by stage (each says what it waits for):
- 1. start the graph as separate processes, as a launch file would: ``sim_rig`` (sim time on
-    ``/clock`` in lock step with the controller), ``lvdt_left``, ``lvdt_right``,
-    ``roll_estimator``, ``lqr_controller`` (managed node, autostarted, passive);
- 2. identify the open loop with FVI (``fvi_sweep``, multisine 0.1-10 Hz, controller passive)
-    and write the identified model;
- 3. design the moderate and aggressive LQR from that model: the estimator restarts on it and
-    the controller redesigns its gains;
- 4. drop tests, step and release, each passive, moderate and aggressive: the job switches the
-    controller's mode and preset through its parameters, resets the rig, starts the drop
-    through the rig's service and records the topics;
- 5. identify the closed loop (disturbance -> roll) for both presets with the same sweep;
- 6. the report: every number of this run beside the paper's, and the figures.
+Stages (``--stages`` picks groups: open_loop, drops, closed_loop):
+ 1. the graph: ``--rig sim`` starts ``sim_rig`` (sim time on ``/clock`` in lock step with the
+    controller) and the loop; ``--rig hardware`` starts the hardware drivers instead (or
+    ``--attach`` uses a graph that runs already) and waits for the drive and the roll
+    actuator to be enabled (:mod:`his_control.orchestration.rigs`);
+ 2. open_loop: identify the open loop with ``fvi_sweep`` (multisine 0.1-10 Hz, controller
+    passive); the estimator restarts on the identified model and the controller redesigns
+    its moderate and aggressive LQR from it;
+ 3. drops: step and release drop tests, each passive, moderate and aggressive (the
+    simulated rig drops through its service; on the hardware rig the operator drops the load
+    and the job finds the drop in the measured roll);
+ 4. closed_loop: identify the closed loop (disturbance -> roll) for both presets;
+ 5. the report, from the stages' bags (:func:`his_control.analysis.run_report.build_report`).
 
-Ctrl-C stops every child process; a failed stage exits non-zero with the reason.
+Each stage that moves the rig is recorded by ``mcap_recorder`` into ``<run>/bags/NN_<stage>``
+(:class:`~his_control.orchestration.stage_recorder.StageRecorder`); ``<run>/run.yaml`` lists
+the stages as they run. ``his_experiment --report-only RUN`` writes the report again from the
+run folder alone; ``--run RUN`` adds stages to an earlier run folder (a stage run again gets a
+new bag; the report uses the newest of each).
+
+On any failure or Ctrl-C the job makes the rig safe (a sweep aborted with its moment ramped to
+zero, the controller passive, on the hardware rig the motor standing still), stops the nodes
+it started and exits non-zero with the reason.
 """
 from __future__ import annotations
 
 import argparse
+import datetime
 import math
+import os
 import sys
 import time
-from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from diagnostic_msgs.msg import DiagnosticStatus
-from sensor_msgs.msg import FluidPressure, JointState
 
-from his_control.analysis.experiment_report import DropRun, Identification, write_report
+from his_control import __version__
+from his_control.analysis.fvi_bag import SweepBagError, sweep_from_bag
+from his_control.analysis.fvi_report import analyse_points
 from his_control.analysis.output_dir import OutputDirError, make_output_dir, plan_output_dir
-from his_control.core.model_io import load_model
+from his_control.analysis.run_report import (TOPICS, DropRows, RunFolderError, RunManifest,
+                                             Stage, build_report, load_manifest, trace_of)
 from his_control.core.closed_loop import DropTrace
+from his_control.core.errors import HisControlError
+from his_control.core.model_io import load_model
 from his_control.domains import claim_domain
-from his_control.orchestration.description import lockstep_rig, start_loop, start_node
+from his_control.orchestration.description import start_node
 from his_control.orchestration.graph import Graph
-from his_control.orchestration.harness import GraphProbe
 from his_control.orchestration.operator import StageError
-from his_control.core.errors import MessageError
-from his_control.ros.msgs import RefusalLog, joint_value, joint_values, stamp_to_ns
-from his_control.core.units import NS
+from his_control.orchestration.rigs import (HardwareRig, Operator, SimRig, progress,
+                                            sim_executor, start_estimator)
+from his_control.orchestration.stage_recorder import StageRecorder
+from his_control.recording.bag_reader import read_bag
+
+__all__ = ['DEFAULT_OUT', 'RUNS', 'Operator', 'main', 'run_drop', 'run_fvi', 'start_graph']
 
 #: The report folder when --out is not given (taken: the first free report_N beside it).
 DEFAULT_OUT = Path('report')
 #: (label, controller mode, preset) of the drop runs, in order
 RUNS = (('passive', 'passive', 'moderate'), ('moderate', 'active', 'moderate'),
         ('aggressive', 'active', 'aggressive'))
-
-
-@dataclass
-class Recording:
-    """What the job's own node heard, per topic: (stamp ns, values...)."""
-
-    truth: list[tuple[float, ...]] = field(default_factory=list)
-    estimate: list[tuple[float, ...]] = field(default_factory=list)
-    command: list[tuple[float, ...]] = field(default_factory=list)
-    pressure: dict[str, list[tuple[float, ...]]] = field(
-        default_factory=lambda: {'p1': [], 'p2': []})
-
-    def clear(self) -> None:
-        self.truth.clear()
-        self.estimate.clear()
-        self.command.clear()
-        for v in self.pressure.values():
-            v.clear()
-
-
-class Operator(GraphProbe):
-    """The job's node: drives the graph (the harness's GraphProbe: services, parameters,
-    the /diagnostics table) and records its topics."""
-
-    def __init__(self, ctx: Context, graph: Graph) -> None:
-        super().__init__(ctx, graph, 'his_experiment')
-        self.rec = Recording()
-        self.refusals = RefusalLog(self.node.get_logger())   # malformed messages, counted
-        sub = self.node.create_subscription
-        # A deep queue: the job records every sample even when it is busy for a moment.
-        qos = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE)
-        sub(JointState, 'sim/truth', self._on_truth, qos)
-        sub(JointState, 'roll/estimate', self._on_estimate, qos)
-        sub(JointState, 'actuator/speed_cmd', self._on_command, qos)
-        for name in ('p1', 'p2'):
-            sub(FluidPressure, f'his/pressure/{name}', self._pressure(name), qos)
-        self.fvi: dict[str, str] = {}
-        sub(DiagnosticStatus, 'fvi/progress', self._on_fvi, qos)
-
-    def _on_truth(self, msg: JointState) -> None:
-        try:
-            roll, piston, drop = joint_values(msg, ('roll', 'his_piston', 'drop'), 'position')
-            speed = joint_value(msg, 'his_motor', 'velocity')
-        except MessageError as exc:
-            self.refusals.note('sim/truth', exc)
-            return
-        # roll, piston, motor speed, drop flag
-        self.rec.truth.append((stamp_to_ns(msg.header.stamp), roll, piston, speed, drop))
-
-    def _on_fvi(self, msg: DiagnosticStatus) -> None:
-        self.fvi = {kv.key: kv.value for kv in msg.values}
-        self.fvi['message'] = msg.message
-
-    def _on_estimate(self, msg: JointState) -> None:
-        try:
-            roll, valid = joint_values(msg, ('roll', 'estimate_valid'), 'position')
-        except MessageError as exc:
-            self.refusals.note('roll/estimate', exc)
-            return
-        self.rec.estimate.append((stamp_to_ns(msg.header.stamp), roll, valid))
-
-    def _on_command(self, msg: JointState) -> None:
-        try:
-            speed = joint_value(msg, 'his_motor', 'velocity')
-        except MessageError as exc:
-            self.refusals.note('actuator/speed_cmd', exc)
-            return
-        self.rec.command.append((stamp_to_ns(msg.header.stamp), speed))
-
-    def _pressure(self, name: str) -> Callable[[FluidPressure], None]:
-        def callback(msg: FluidPressure) -> None:
-            self.rec.pressure[name].append((stamp_to_ns(msg.header.stamp),
-                                            msg.fluid_pressure))
-        return callback
-
-    def rig_time_ns(self) -> int:
-        """The newest rig time heard."""
-        return int(self.rec.truth[-1][0]) if self.rec.truth else 0
-
-    def wait_rig_time(self, what: str, t_ns: int) -> None:
-        """Wait until the rig's time passes ``t_ns``, as long as it keeps advancing: in lock
-        step the rig's pace is the loop's round trip, which a slow or loaded machine
-        stretches many times over (seen: under a quarter of real time), so no total is
-        set; a rig whose time stands still for 30 s ends the job."""
-        self.wait(what, lambda: self.rig_time_ns() >= t_ns, 30.0, progress=self.rig_time_ns)
-
-
-def _progress(msg: str) -> None:
-    print(f'[his_experiment] {msg}', flush=True)
+STAGE_GROUPS = ('open_loop', 'drops', 'closed_loop')
+Rig = SimRig | HardwareRig
 
 
 def start_graph(graph: Graph, rtf: float) -> None:
-    """Start the five node processes with their config files."""
-    sim_time = rtf != 1.0
-    common = {'use_sim_time': sim_time, **_sim_executor(rtf)}
-    # In sim time the rig runs in lock step with the controller: it waits for the command of
-    # each sample, so the graph's latency does not grow with the speed-up.
-    rig = lockstep_rig(2.0, rtf) if sim_time else {}
-    start_loop(graph, common=common, rig={**rig, **_sim_executor(rtf)},
-               names=('sim_rig', 'lvdt_left', 'lvdt_right'))
-    start_estimator(graph, rtf, None)
-    start_node(graph, 'lqr_controller', params={**common, 'autostart': True, 'mode': 'passive'})
-
-
-def _sim_executor(rtf: float) -> dict[str, object]:
-    """In sim time the loop's nodes spin the single-threaded executor. On the events
-    executor the lock-stepped loop runs so much faster that sim time outruns what the
-    single-threaded ``fvi_sweep`` can take in of ``sim/truth``, and the sweep aborts ('roll
-    measurement lost'). Real time keeps the nodes' default."""
-    return {'executor': 'single'} if rtf != 1.0 else {}
-
-
-def start_estimator(graph: Graph, rtf: float, model_file: str | None) -> None:
-    """Start roll_estimator (on ``model_file`` if given, else its configured model)."""
-    params: dict[str, object] = {'use_sim_time': rtf != 1.0, **_sim_executor(rtf)}
-    if model_file is not None:
-        params['model_file'] = model_file
-    start_node(graph, 'roll_estimator', params=params)
+    """The simulated rig's five node processes with their config files (sim time when
+    ``rtf`` is not 1)."""
+    SimRig(argparse.Namespace(), rtf).start(graph)
 
 
 def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: float,
@@ -190,11 +95,13 @@ def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: 
         state = op.fvi.get('state', '')
         if time.monotonic() - last[0] > 10.0 and state == 'running':
             last[0] = time.monotonic()
-            _progress(f'  {label}: sweep running, {op.fvi.get("time_left_s", "?")} s of rig '
-                      f'time left, peak roll {op.fvi.get("peak_roll_deg", "?")} deg')
+            progress(f'  {label}: sweep running, {op.fvi.get("time_left_s", "?")} s of rig '
+                     f'time left, peak roll {op.fvi.get("peak_roll_deg", "?")} deg')
         return state in ('done', 'aborted') and bool(op.fvi.get('output'))
-    op.wait(f'the {label} sweep to finish', finished, 60.0, progress=op.rig_time_ns)
-    op.graph.stop_node(proc)
+    try:
+        op.wait(f'the {label} sweep to finish', finished, 60.0, progress=op.rig_time_ns)
+    finally:
+        op.graph.stop_node(proc)
     if op.fvi['state'] != 'done':
         raise StageError(f'{label} sweep aborted: {op.fvi.get("reason") or op.fvi["message"]}')
     folder = Path(op.fvi['output'])
@@ -205,59 +112,186 @@ def run_fvi(op: Operator, label: str, out: Path, args: argparse.Namespace, rtf: 
 
 def run_drop(op: Operator, label: str, mode: str, ctrl_mode: str, preset: str,
              duration_s: float) -> DropTrace:
-    """One drop test through the graph; the trace from the drop instant."""
-    op.set_params('lqr_controller', {'mode': 'passive', 'design.preset': preset})
-    op.set_params('sim_rig', {'drop.mode': mode})
-    op.trigger(op.reset)
-    t_reset = op.rig_time_ns()
-    op.wait_rig_time('the rig and the estimate to settle after a reset', t_reset + NS)
-    if mode == 'step' and ctrl_mode == 'active':
-        op.set_params('lqr_controller', {'mode': 'active'})
-    op.rec.clear()
-    msg = op.trigger(op.drop)
-    op.wait('the drop instant in sim/truth', lambda: any(r[4] > 0.5 for r in op.rec.truth),
-            30.0, progress=op.rig_time_ns)
-    if mode == 'release' and ctrl_mode == 'active':
-        # Engage at the release: held by the crane, an active loop winds its integral up.
-        op.set_params('lqr_controller', {'mode': 'active'})
-    t0 = next(r[0] for r in op.rec.truth if r[4] > 0.5)
-    _progress(f'  {label}: {msg}; recording {duration_s:.0f} s of rig time')
-    op.wait_rig_time(f'{duration_s:.0f} s of rig time after the {label} {mode} drop',
-                     int(t0 + duration_s * NS))
-    return _trace(op.rec, label, t0, mode)
+    """One drop test on the simulated rig (its services), as the job's node heard it; the
+    trace from the drop instant."""
+    rig = SimRig(argparse.Namespace(), 2.0)
+    t0 = rig.drop(op, label, mode, ctrl_mode, preset, duration_s)
+    rows = DropRows(op.rec.truth, op.rec.estimate, op.rec.command, op.rec.pressure['p1'],
+                    op.rec.pressure['p2'])
+    return trace_of(rows, label, mode, t0, duration_s, truth=True)
 
 
-def _trace(rec: Recording, label: str, t0: float, mode: str) -> DropTrace:
-    truth = np.array([r for r in rec.truth if r[0] >= t0])
-    t = truth[:, 0]
+class Job:
+    """One run of the job: the graph, the run folder and its manifest, stage by stage."""
 
-    def on_truth_times(rows: list[tuple[float, ...]], col: int) -> np.ndarray:
-        if not rows:
-            return np.full(t.size, math.nan)
-        a = np.array(rows)
-        order = np.argsort(a[:, 0], kind='stable')
-        return np.interp(t, a[order, 0], a[order, col], left=math.nan, right=math.nan)
+    def __init__(self, op: Operator, graph: Graph, rig: Rig, args: argparse.Namespace,
+                 run_dir: Path, manifest: RunManifest, rtf: float) -> None:
+        self.op, self.graph, self.rig, self.args = op, graph, rig, args
+        self.run_dir, self.manifest, self.rtf = run_dir, manifest, rtf
+        self.model_file: str | None = None
 
-    p = np.fmax(on_truth_times(rec.pressure['p1'], 1), on_truth_times(rec.pressure['p2'], 1))
-    p = np.where(np.isfinite(p), p, np.nanmax(p) if np.any(np.isfinite(p)) else math.nan)
-    est_valid = on_truth_times(rec.estimate, 2)
-    est = np.where(est_valid > 0.5, on_truth_times(rec.estimate, 1), math.nan)
-    drop_value = float(truth[0, 1]) if mode == 'release' else math.nan
-    return DropTrace(label, (t - t0) / NS, truth[:, 1], est, on_truth_times(rec.command, 1),
-                     truth[:, 2], truth[:, 3], p, drop_value)
+    def _recorder(self, stage: Stage) -> StageRecorder:
+        n = len(self.manifest.stages)
+        return StageRecorder(self.op, self.graph, self.run_dir / stage.bag,
+                             TOPICS[self.rig.name], self.rig.sim_time,
+                             f'his_experiment {__version__}, {self.rig.name} rig: stage '
+                             f'{stage.name} ({stage.kind} {stage.mode} {stage.label})'.strip(),
+                             f'mcap_recorder_{n:02d}')
+
+    def recorded(self, stage: Stage, body: Callable[[StageRecorder], None],
+                 nodes: Sequence[str] = ()) -> None:
+        """Run ``body`` with a recorder for ``stage``; the manifest says how it ended."""
+        self.manifest.save(self.run_dir)
+        rec = self._recorder(stage)
+        try:
+            body(rec)
+            rec.finish(self.op.rig_time_ns())
+        except BaseException as exc:
+            stage.status = f'failed: {exc}'.splitlines()[0]
+            self.manifest.save(self.run_dir)
+            try:
+                rec.stop()
+            except StageError:
+                pass
+            raise
+        stage.status = 'done'
+        self.manifest.save(self.run_dir)
+
+    def sweep(self, label: str, closed_loop: str | None) -> Path:
+        """One sweep (open loop: ``closed_loop`` None), recorded; the node's result folder."""
+        stage = self.manifest.new_stage('fvi', label, preset=closed_loop or '',
+                                        controller='active' if closed_loop else 'passive')
+        args = self.args
+        folder: list[Path] = []
+
+        def body(rec: StageRecorder) -> None:
+            self.rig.at_rest_for_sweep(self.op, stage.name, closed_loop)
+            rec.wait_ready(self.rig.nodes())
+            # The sweep excites once the rig and the recorder hear its moment (2
+            # subscribers), and its own start waits are long enough for a loaded machine.
+            folder.append(run_fvi(self.op, label, self.run_dir / 'fvi', args, self.rtf, 1,
+                                  4 if closed_loop else 2, params={
+                                      **sim_executor(self.rig.sim_time),
+                                      'use_sim_time': self.rig.sim_time, 'min_subscribers': 2,
+                                      'start_timeout_s': 60.0, **self.rig.fvi_params()}))
+            if self.rig.name == 'hardware':
+                self.op.set_params('lqr_controller', {'mode': 'passive'})
+        self.recorded(stage, body)
+        model = (folder[0] / 'model.yaml').resolve()
+        try:
+            stage.model = str(model.relative_to(self.run_dir.resolve()))
+        except ValueError:
+            stage.model = str(model)
+        self.manifest.save(self.run_dir)
+        self._check_bag(stage, folder[0])
+        return folder[0]
+
+    def _check_bag(self, stage: Stage, folder: Path) -> None:
+        """The sweep again from its bag: the same points as the node's (said, not judged:
+        the report is made from the bag)."""
+        try:
+            again = sweep_from_bag(read_bag(self.run_dir / stage.bag))
+        except (SweepBagError, HisControlError) as exc:
+            progress(f'  WARNING: the sweep cannot be analysed from its bag: {exc}')
+            return
+        node = load_model(folder / 'model.yaml')
+        fit = analyse_points(again.points, again.params).model
+        if fit is None:
+            progress(f'  WARNING: {stage.name}: the points from its bag give no model')
+            return
+        ours, theirs = np.r_[fit.tf.num, fit.tf.den], np.r_[node.tf.num, node.tf.den]
+        diff = float(np.max(np.abs(ours - theirs) / np.maximum(np.abs(theirs), 1e-300))) \
+            if ours.shape == theirs.shape else math.inf
+        progress(f'  {stage.name}: the bag gives the node\'s {len(again.points)} point(s) and '
+                 f'model again (largest relative difference of a coefficient {diff:.1e})')
+
+    def open_loop(self) -> None:
+        progress('open loop: identifying it (multisine, controller passive)')
+        folder = self.sweep('open-loop', None)
+        self.use_model(str((folder / 'model.yaml').resolve()))
+
+    def use_model(self, model_file: str) -> None:
+        """The estimator restarts on ``model_file``, the controller redesigns from it."""
+        model = load_model(model_file)
+        progress(f'  model {model.tf} ({model.output_unit} per {model.input_unit}): the '
+                 'estimator restarts on it, the controller redesigns')
+        est = next((p for p in self.graph.nodes if p.name == 'roll_estimator'), None)
+        if est is not None:
+            self.graph.stop_node(est)
+            self.op.rec.estimate.clear()
+            start_estimator(self.graph, self.rig.node_params(), model_file)
+        elif self.rig.name == 'hardware':
+            raise StageError('roll_estimator was not started by the job (--attach): restart '
+                             f'it on {model_file} and run the drops with --run')
+        self.op.set_params('lqr_controller', {'model_file': model_file})
+        self.op.wait('a valid roll estimate on the model', self.op.estimate_valid, 60.0)
+        self.model_file = model_file
+
+    def drops(self, modes: Sequence[str]) -> None:
+        runs = [r for r in RUNS if r[0] in self.args.runs]
+        total = len(modes) * len(runs)
+        n = 0
+        for mode in modes:
+            for label, ctrl_mode, preset in runs:
+                n += 1
+                progress(f'drops: {n}/{total}: {mode}, {label}')
+                stage = self.manifest.new_stage('drop', label, mode=mode, preset=preset,
+                                                controller=ctrl_mode,
+                                                duration_s=self.args.duration)
+                self.recorded(stage, partial(self._drop, label=label, mode=mode,
+                                             ctrl_mode=ctrl_mode, preset=preset))
+
+    def _drop(self, rec: StageRecorder, label: str, mode: str, ctrl_mode: str,
+              preset: str) -> None:
+        self.rig.drop(self.op, label, mode, ctrl_mode, preset, self.args.duration,
+                      before_drop=lambda: rec.wait_ready(self.rig.nodes()))
+
+    def closed_loop(self) -> None:
+        for preset in ('moderate', 'aggressive'):
+            progress(f'closed loop: identifying it, {preset} LQG')
+            self.sweep(f'{preset} closed-loop', preset)
+        self.op.set_params('lqr_controller', {'mode': 'passive'})
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the job; returns the process exit code."""
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='his_experiment', description=__doc__.split('\n')[0])
+    parser.add_argument('--rig', choices=('sim', 'hardware'), default='sim',
+                        help='sim: the simulated rig (default); hardware: the drivers, '
+                        'operated by a person')
+    parser.add_argument('--attach', action='store_true',
+                        help='hardware: use the drivers, estimator and controller already '
+                        'running (e.g. from a launch file) instead of starting them')
+    parser.add_argument('--params-file', action='append', default=[], type=Path,
+                        help='hardware: a node-keyed parameter file for every node the job '
+                        'starts (device paths, calibrations); may be given again')
+    parser.add_argument('--sim-time', action='store_true',
+                        help='hardware: the nodes on /clock (simulated devices)')
+    parser.add_argument('--yes', action='store_true',
+                        help='hardware: do not ask before each stage that moves the rig')
+    parser.add_argument('--drop-threshold-deg', type=float, default=0.5,
+                        help='hardware: the drop is seen when the roll leaves its level by '
+                        'this much (default 0.5)')
+    parser.add_argument('--operator-timeout-s', type=float, default=600.0,
+                        help='hardware: wall seconds the operator has for each step')
+    parser.add_argument('--stages', default=','.join(STAGE_GROUPS),
+                        help='stage groups to run, comma separated (default '
+                        'open_loop,drops,closed_loop)')
+    parser.add_argument('--run', type=Path, default=None,
+                        help='add the stages to this earlier run folder (its rig)')
+    parser.add_argument('--report-only', type=Path, default=None, metavar='RUN',
+                        help='write the report of the run folder RUN again from its bags '
+                        '(into --out, default RUN/rebuilt); nothing runs')
     parser.add_argument('--real-time', action='store_true',
-                        help='run the rig in real time (default: sim time, faster)')
+                        help='sim: run the rig in real time (default: sim time, faster)')
     parser.add_argument('--speed', type=float, default=2.0,
-                        help='real-time factor of the simulated rig (default 2)')
+                        help='sim: real-time factor of the simulated rig (default 2)')
     parser.add_argument('--duration', type=float, default=8.0,
                         help='rig seconds recorded after each drop (default 8)')
     parser.add_argument('--modes', default='step,release',
                         help='drop modes to run, comma separated (default step,release)')
+    parser.add_argument('--runs', default=','.join(r[0] for r in RUNS),
+                        help='drop runs of each mode, comma separated (default '
+                        'passive,moderate,aggressive)')
     parser.add_argument('--fvi-lines', type=int, default=20,
                         help='multisine lines, log-spaced (default 20)')
     parser.add_argument('--fvi-fmin', type=float, default=0.1,
@@ -267,13 +301,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--fvi-settle', type=float, default=6.0,
                         help='rig seconds the sweep waits before measuring (default 6)')
     parser.add_argument('--no-fvi', action='store_true',
-                        help='skip the identification stages (design from the paper\'s T0)')
+                        help='the drops only, on the configured model (= --stages drops)')
     parser.add_argument('--out', type=Path, default=None,
-                        help='report folder, new or empty (default ./report, or the first '
-                        'free ./report_N: a report is never overwritten)')
+                        help='run folder, new or empty (default ./report, or the first '
+                        'free ./report_N: a run is never overwritten)')
     parser.add_argument('--domain', type=int, default=None,
                         help='ROS_DOMAIN_ID for the graph (default: derived from the pid)')
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> list[str]:
+    """Refuse a bad command line (exit 2) before anything is created; the stage groups."""
     if not (args.duration > 0 and math.isfinite(args.duration)):
         parser.error('--duration must be a positive number of seconds')
     if not (0.1 <= args.speed <= 20):
@@ -282,80 +320,182 @@ def main(argv: list[str] | None = None) -> int:
             1 <= args.fvi_periods <= 50 and 0.0 <= args.fvi_settle <= 600.0):
         parser.error('--fvi-lines 2..200, --fvi-fmin 0.01..5 Hz, --fvi-periods 1..50, '
                      '--fvi-settle 0..600 s')
+    if not (0.05 <= args.drop_threshold_deg <= 10.0):
+        parser.error('--drop-threshold-deg must be between 0.05 and 10')
+    if not (1.0 <= args.operator_timeout_s <= 86400.0):
+        parser.error('--operator-timeout-s must be between 1 and 86400')
     modes = [m.strip() for m in args.modes.split(',') if m.strip()]
     if not modes or any(m not in ('step', 'release') for m in modes):
         parser.error('--modes takes step and/or release')
-    # Checked last: a refused command line creates no folder.
+    args.modes = modes
+    labels = [r.strip() for r in args.runs.split(',') if r.strip()]
+    known = [r[0] for r in RUNS]
+    if not labels or any(r not in known for r in labels):
+        parser.error(f'--runs takes {", ".join(known)}')
+    args.runs = labels
+    groups = [g.strip() for g in args.stages.split(',') if g.strip()]
+    if args.no_fvi:
+        groups = ['drops']
+    if not groups or any(g not in STAGE_GROUPS for g in groups):
+        parser.error(f'--stages takes {", ".join(STAGE_GROUPS)}')
+    if args.rig == 'sim' and (args.attach or args.params_file or args.sim_time):
+        parser.error('--attach, --params-file and --sim-time are for --rig hardware')
+    if args.rig == 'hardware' and args.real_time:
+        parser.error('--real-time is for --rig sim (the hardware rig runs in real time '
+                     'unless --sim-time)')
+    for f in args.params_file:
+        if not f.is_file():
+            parser.error(f'--params-file {f}: no such file')
+    return groups
+
+
+def report_only(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``--report-only RUN``: the report again from the run folder's manifest and bags."""
+    run = args.report_only
     try:
-        args.out = make_output_dir(plan_output_dir(args.out or DEFAULT_OUT,
-                                                   default=args.out is None))
+        load_manifest(run)
+        out = plan_output_dir(args.out or run / 'rebuilt', default=args.out is None)
+        path = build_report(run, out)
+    except (RunFolderError, OutputDirError) as exc:
+        parser.exit(2, f'his_experiment: {exc}\n')
+    except HisControlError as exc:
+        parser.exit(1, f'his_experiment: the report cannot be made: {exc}\n')
+    print(path.read_text(), flush=True)
+    progress(f'report written to {path} from the bags of {run}')
+    return 0
+
+
+def _run_folder(parser: argparse.ArgumentParser,
+                args: argparse.Namespace) -> tuple[Path, RunManifest, Path]:
+    """The run folder, its manifest and where the report goes (checked before anything
+    runs: a refused command line creates nothing)."""
+    if args.run is not None:
+        try:
+            manifest = load_manifest(args.run)
+            report = plan_output_dir(args.run / 'report', default=True)
+        except (RunFolderError, OutputDirError) as exc:
+            parser.error(str(exc))
+        if manifest.rig != args.rig:
+            parser.error(f'--run {args.run} is a run on the {manifest.rig} rig, not {args.rig}')
+        return args.run, manifest, report
+    try:
+        run_dir = make_output_dir(plan_output_dir(args.out or DEFAULT_OUT,
+                                                  default=args.out is None))
     except OutputDirError as exc:
         parser.error(str(exc))
-    rtf = 1.0 if args.real_time else args.speed
+    now = datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%dT%H:%M:%SZ')
+    shown = {k: (str(v) if isinstance(v, Path) else
+                 [str(x) for x in v] if isinstance(v, list) else v)
+             for k, v in vars(args).items()}
+    manifest = RunManifest(args.rig, started_utc=now, args=shown)
+    manifest.save(run_dir)
+    return run_dir, manifest, run_dir
+
+
+class _Joined:
+    """The domain of a graph somebody else runs (and holds the claim of)."""
+
+    def __init__(self, domain_id: int) -> None:
+        self.domain_id = domain_id
+
+    def release(self) -> None:
+        pass
+
+
+def _domain(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Any:
+    """The ROS domain of the run. ``--attach`` joins the running graph's: ``--domain``, else
+    ``ROS_DOMAIN_ID``; a parent that holds the claim of ``--domain`` says so with
+    ``HIS_CONTROL_DOMAIN_HELD`` (a test with its simulated devices on it). Otherwise a free
+    id is claimed (``--domain`` if it is free)."""
+    held = os.environ.get('HIS_CONTROL_DOMAIN_HELD')
+    if args.domain is not None and held == str(args.domain):
+        return _Joined(args.domain)
+    if args.attach:
+        if args.domain is not None:
+            return _Joined(args.domain)
+        try:
+            return _Joined(int(os.environ.get('ROS_DOMAIN_ID', '0') or 0))
+        except ValueError:
+            parser.error('ROS_DOMAIN_ID is not a number: give --domain')
     claim = claim_domain(preferred=args.domain)
-    domain = claim.domain_id
-    if args.domain is not None and domain != args.domain:
+    if args.domain is not None and claim.domain_id != args.domain:
+        claim.release()
         parser.error(f'--domain {args.domain} is in use by another his_control process')
+    return claim
+
+
+def _earlier_model(run_dir: Path, manifest: RunManifest) -> str | None:
+    """The model of the newest open-loop sweep of an earlier pass, if any."""
+    for s in reversed(manifest.stages):
+        if s.kind == 'fvi' and s.label == 'open-loop' and s.status == 'done' and s.model:
+            path = (run_dir / s.model).resolve()
+            if path.is_file():
+                return str(path)
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the job; returns the process exit code."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    groups = _check(parser, args)
+    if args.report_only is not None:
+        return report_only(parser, args)
+    run_dir, manifest, report_dir = _run_folder(parser, args)
+    rtf = 1.0 if (args.real_time or (args.rig == 'hardware' and not args.sim_time)) else \
+        args.speed
+    rig: Rig = SimRig(args, rtf) if args.rig == 'sim' else HardwareRig(args)
+    claim = _domain(parser, args)
+    domain = claim.domain_id
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
-    op = None
+    op: Operator | None = None
     started = time.monotonic()
+    logs = run_dir / 'logs'
+    if args.run is not None:
+        logs = plan_output_dir(run_dir / 'logs', default=True)
     try:
-        with Graph(domain, args.out / 'logs') as graph:
-            _progress(f'stage 1/6: starting the graph (domain {domain}, '
-                      f'{"real time" if rtf == 1.0 else f"sim time x{rtf:g}"})')
-            start_graph(graph, rtf)
-            op = Operator(ctx, graph)
-            op.wait('sim_rig services and parameters', op.ready, 60.0)
-            op.wait('a valid roll estimate', lambda: bool(op.rec.estimate)
-                    and op.rec.estimate[-1][2] > 0.5, 60.0)
-            ident = Identification()
-            if not args.no_fvi:
-                _progress('stage 2/6: identifying the open loop (multisine, controller '
-                          'passive)')
-                op.set_params('lqr_controller', {'mode': 'passive'})
-                ident.open_loop = run_fvi(op, 'open-loop', args.out / 'fvi', args, rtf, 1, 2)
-                model_file = str((ident.open_loop / 'model.yaml').resolve())
-                ident.model = load_model(model_file)
-                _progress(f'  identified {ident.model.tf} ({ident.model.output_unit} per '
-                          f'{ident.model.input_unit})')
-                _progress('stage 3/6: designing from the identified model (estimator '
-                          'restarts on it, controller redesigns)')
-                est = next(p for p in graph.nodes if p.name == 'roll_estimator')
-                graph.stop_node(est)
-                op.rec.estimate.clear()
-                start_estimator(graph, rtf, model_file)
-                op.set_params('lqr_controller', {'model_file': model_file})
-                op.wait('a valid roll estimate on the identified model',
-                        lambda: bool(op.rec.estimate) and op.rec.estimate[-1][2] > 0.5, 60.0)
-            runs: list[DropRun] = []
-            total = len(modes) * len(RUNS)
-            for mode in modes:
-                for label, ctrl_mode, preset in RUNS:
-                    n = len(runs) + 1
-                    _progress(f'stage 4/6: drop test {n}/{total}: {mode}, {label}')
-                    trace = run_drop(op, label, mode, ctrl_mode, preset, args.duration)
-                    runs.append(DropRun(mode, trace))
-            if not args.no_fvi:
-                for preset in ('moderate', 'aggressive'):
-                    _progress(f'stage 5/6: identifying the closed loop, {preset} LQG')
-                    op.set_params('lqr_controller', {'mode': 'passive',
-                                                     'design.preset': preset})
-                    op.trigger(op.reset)
-                    op.set_params('lqr_controller', {'mode': 'active'})
-                    ident.closed_loop[preset] = run_fvi(op, f'{preset} closed-loop',
-                                                        args.out / 'fvi', args, rtf, 1, 4)
-                op.set_params('lqr_controller', {'mode': 'passive'})
-            _progress('stage 6/6: report')
-            path = write_report(args.out, runs, ident)
-            print(path.read_text(), flush=True)
-            _progress(f'report written to {path} in {time.monotonic() - started:.0f} s')
+        with Graph(domain, logs) as graph:
+            progress(f'the graph: {rig.name} rig (domain {domain}, '
+                     f'{"real time" if rtf == 1.0 else f"sim time x{rtf:g}"}); run folder '
+                     f'{run_dir}')
+            rig.start(graph)
+            op = Operator(ctx, graph, rig.name)
+            job = Job(op, graph, rig, args, run_dir, manifest, rtf)
+            try:
+                rig.wait_up(op)
+                if 'open_loop' in groups:
+                    job.open_loop()
+                elif args.run is not None and (model := _earlier_model(run_dir, manifest)):
+                    job.use_model(model)
+                if 'drops' in groups:
+                    job.drops(args.modes)
+                if 'closed_loop' in groups:
+                    job.closed_loop()
+            except BaseException as exc:
+                what = 'interrupted' if isinstance(exc, KeyboardInterrupt) else \
+                    f'FAILED: {exc}'
+                progress(f'{what}; making the rig safe')
+                try:
+                    for line in rig.safe_stop(op):
+                        progress(f'  {line}')
+                except BaseException as again:  # noqa: BLE001 (a second Ctrl-C, a dead graph)
+                    progress(f'  could not make the rig safe: {again}')
+                raise
+        progress('report: from the stages\' bags')
+        try:
+            path = build_report(run_dir, report_dir)
+        except RunFolderError as exc:
+            progress(f'no report: {exc}')
+            return 1
+        print(path.read_text(), flush=True)
+        progress(f'report written to {path} in {time.monotonic() - started:.0f} s')
         return 0
     except KeyboardInterrupt:
-        _progress('interrupted: every node stopped')
+        progress('interrupted: every node the job started stopped')
         return 130
-    except (StageError, RuntimeError, FileNotFoundError) as exc:
-        _progress(f'FAILED: {exc}')
+    except (StageError, RuntimeError, FileNotFoundError, HisControlError) as exc:
+        progress(f'FAILED: {exc}')
         return 1
     finally:
         if op is not None:

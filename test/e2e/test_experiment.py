@@ -7,6 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import yaml
+
+from his_control.recording.bag_reader import read_bag
+
 
 def test_main_job_short_run(tmp_path: Path) -> None:
     exe = Path(sys.executable).parent / 'his_experiment'
@@ -51,6 +55,37 @@ def test_main_job_short_run(tmp_path: Path) -> None:
     for node in ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller',
                  'fvi_sweep'):
         assert (out / 'logs' / f'{node}.log').is_file(), node
+    # Every stage recorded into its own bag, with the run's context; the manifest says so.
+    manifest = yaml.safe_load((out / 'run.yaml').read_text())
+    assert manifest['his_experiment']['rig'] == 'sim'
+    stages = manifest['stages']
+    assert [(s['kind'], s['mode'], s['label']) for s in stages] == \
+        [('fvi', '', 'open-loop')] + [('drop', m, r) for m in ('step', 'release')
+                                      for r in ('passive', 'moderate', 'aggressive')] + \
+        [('fvi', '', 'moderate closed-loop'), ('fvi', '', 'aggressive closed-loop')]
+    for s in stages:
+        assert s['status'] == 'done'
+        bag = read_bag(out / s['bag'])
+        assert bag.ok, s['bag']
+        assert {'/lqr_controller', '/roll_estimator', '/sim_rig'} <= \
+            set(bag.context.node_parameters)
+        if s['kind'] == 'fvi':
+            assert '/fvi_sweep' in bag.context.node_parameters
+            # the sweep from its bag: the node's own points and model, to the last bit
+            node = yaml.safe_load((out / s['model']).read_text())
+            again = yaml.safe_load((out / 'fvi_from_bags' / s['name'] / 'model.yaml')
+                                   .read_text())
+            assert (again['num'], again['den']) == (node['num'], node['den'])
+    # The report again from the run folder's bags alone: the same.
+    again = subprocess.run([str(exe), '--report-only', str(out), '--out',
+                            str(tmp_path / 'again')], capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert (out / 'README.md').read_text() == (tmp_path / 'again' / 'README.md').read_text()
+    assert (out / 'results.json').read_text() == \
+        (tmp_path / 'again' / 'results.json').read_text()
+    for csv in out.glob('*.csv'):
+        assert csv.read_bytes() == (tmp_path / 'again' / csv.name).read_bytes(), csv.name
 
 
 def test_main_job_refuses_bad_arguments(tmp_path: Path) -> None:

@@ -314,6 +314,12 @@ def test_fvi_analyze_refuses_and_keeps_the_old_results(tmp_path: Path, args: lis
     (['--fvi-lines', '0'], '--fvi-lines'),
     (['--fvi-fmin', '-0.1'], '--fvi-fmin'),
     (['--duration', 'long'], '--duration'),
+    (['--stages', 'dance'], '--stages'),
+    (['--runs', 'wild'], '--runs'),
+    (['--attach'], '--attach'),
+    (['--rig', 'hardware', '--real-time'], '--real-time'),
+    (['--rig', 'hardware', '--params-file', '/nonexistent.yaml'], '--params-file'),
+    (['--drop-threshold-deg', '0'], '--drop-threshold-deg'),
 ])
 def test_experiment_argument_errors(tmp_path: Path, args: list[str], word: str,
                                     capsys: pytest.CaptureFixture[str]) -> None:
@@ -325,6 +331,19 @@ def test_experiment_argument_errors(tmp_path: Path, args: list[str], word: str,
     err = capsys.readouterr().err
     assert 'Traceback' not in err and word in err.strip().splitlines()[-1], err
     assert not out.exists()
+
+
+def test_experiment_report_only_refuses_a_folder_that_is_not_a_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from his_control.orchestration.experiment import main
+    (tmp_path / 'run').mkdir()
+    (tmp_path / 'run' / 'notes.txt').write_text('not a run\n')
+    with pytest.raises(SystemExit) as exit_:
+        main(['--report-only', str(tmp_path / 'run')])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert 'not a his_experiment run folder' in err and 'Traceback' not in err
+    assert sorted(p.name for p in (tmp_path / 'run').iterdir()) == ['notes.txt']
 
 
 # --- bags ------------------------------------------------------------------------------------

@@ -141,6 +141,35 @@ def test_a_run_folder_gives_its_open_loop_model(share: Path, tmp_path: Path,
     assert (cfg / 'models' / 'identified_v2.yaml').is_file()
 
 
+def test_a_run_folder_with_a_manifest_gives_the_model_its_report_used(
+        share: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from his_control.analysis.run_report import RunManifest
+    cfg = share / 'config'
+    run = tmp_path / 'run'
+    run.mkdir()
+    m = RunManifest('sim')
+    first = m.new_stage('fvi', 'open-loop')
+    again = m.new_stage('fvi', 'open-loop')
+    closed = m.new_stage('fvi', 'moderate closed-loop', preset='moderate')
+    for s, stamp in ((first, '100000'), (again, '100400'), (closed, '100500')):
+        s.status, s.model = 'done', f'fvi/20261221_{stamp}/model.yaml'
+        _fvi_model(run / s.model, b0=10600.0 + int(stamp[2:4]))
+    m.save(run)
+    # The newest open-loop stage's model, as fitted again from its bag when that is there.
+    from_bag = _fvi_model(run / 'fvi_from_bags' / again.name / 'model.yaml', b0=10604.5)
+    assert model_promote.find_model(run) == from_bag
+    from_bag.unlink()
+    assert model_promote.find_model(run) == run / again.model
+    again.status = 'failed: interrupted'
+    m.save(run)
+    assert model_promote.find_model(run) == run / first.model
+    for s in (first, again):
+        s.status = 'failed: interrupted'
+    m.save(run)
+    assert main([str(run), '--config', str(cfg), '--dry-run']) == 2
+    assert 'no finished open-loop sweep' in capsys.readouterr().err
+
+
 def _no_such_line(cfg: Path) -> None:
     path = cfg / 'lqr_controller.yaml'
     path.write_text(path.read_text().replace('    model_file:', '    # model_file:'))

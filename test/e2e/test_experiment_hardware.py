@@ -1,0 +1,119 @@
+"""The main job in hardware mode, end to end, against simulated devices and a simulated operator.
+
+``his_experiment --rig hardware`` starts the hardware drivers (``lvdt_left``/``lvdt_right``
+on the IIO ADC, ``motor_drive`` over CAN, ``pressure_sensors``, ``roll_actuator``), the
+estimator and the controller on the devices ``sim_rig`` simulates (devices mode, lock step),
+with the parameter file a rig would give (:func:`start_devices`). The job never reads
+``sim/truth``; the operator (:class:`SimulatedOperator`) follows its requests on
+``/diagnostics``: rest (reset), drop (a step of roll moment), hold and release (the frame
+lifted to 4.56 deg, then let go). Then the report is rebuilt from the bags alone and must
+equal the one the job wrote.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+rclpy = pytest.importorskip('rclpy')
+pytest.importorskip('canopen')
+
+from rclpy.context import Context  # noqa: E402
+
+from his_control.domains import claim_domain  # noqa: E402
+from his_control.orchestration.graph import Graph  # noqa: E402
+from his_control.orchestration.harness import GraphProbe  # noqa: E402
+from his_control.orchestration.sim_operator import SimulatedOperator, start_devices  # noqa: E402
+from his_control.recording.bag_reader import read_bag  # noqa: E402
+
+RTF = 4.0
+EXE = Path(sys.executable).parent / 'his_experiment'
+
+
+def _same_report(a: Path, b: Path) -> None:
+    """Two reports hold the same text, numbers and traces (figures are drawn from them)."""
+    assert (a / 'README.md').read_text() == (b / 'README.md').read_text()
+    assert json.loads((a / 'results.json').read_text()) == \
+        json.loads((b / 'results.json').read_text())
+    csvs = sorted(p.name for p in a.glob('*.csv'))
+    assert csvs and csvs == sorted(p.name for p in b.glob('*.csv'))
+    for name in csvs:
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
+    out = tmp_path / 'run'
+    with claim_domain() as claim:
+        domain = claim.domain_id
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        probe = operator = None
+        try:
+            with Graph(domain, tmp_path / 'device_logs') as graph:
+                _, params = start_devices(graph, tmp_path, RTF)
+                probe = GraphProbe(ctx, graph, 'device_probe', param_nodes=())
+                probe.wait('sim_rig serving its devices', lambda: probe is not None and
+                           probe.value('sim_rig: rig', 'devices') == 'can+iio', 60.0)
+                probe.close()       # not spun while the job runs: not a node to be asked
+                probe = None
+                operator = SimulatedOperator(ctx)
+                env = {**os.environ, 'HIS_CONTROL_DOMAIN_HELD': str(domain)}
+                job = subprocess.run(
+                    [str(EXE), '--rig', 'hardware', '--sim-time', '--yes', '--params-file',
+                     str(params), '--domain', str(domain), '--stages', 'drops', '--modes',
+                     'step,release', '--runs', 'passive,aggressive', '--duration', '6',
+                     '--out', str(out)], env=env, capture_output=True, text=True,
+                    timeout=1500)
+                graph.check_alive()
+        finally:
+            if operator is not None:
+                operator.close()
+            if probe is not None:
+                probe.close()
+            rclpy.try_shutdown(context=ctx)
+    assert job.returncode == 0, job.stdout[-4000:] + job.stderr[-3000:]
+    assert operator is not None
+    asked = [r for r, _ in operator.done]
+    assert asked.count('rest') == 2 and asked.count('drop') == 2, operator.done
+    assert asked.count('hold') == 2 and asked.count('release') == 2, operator.done
+    manifest = yaml.safe_load((out / 'run.yaml').read_text())
+    assert manifest['his_experiment']['rig'] == 'hardware'
+    stages = manifest['stages']
+    assert [s['status'] for s in stages] == ['done'] * 4
+    for s in stages:
+        bag = read_bag(out / s['bag'])
+        assert bag.ok
+        names = {t.lstrip('/') for t in bag.topics}
+        # the hardware rig has no truth: the job neither read nor recorded it
+        assert 'sim/truth' not in names
+        assert {'roll/measured', 'roll/estimate', 'actuator/state', 'actuator/speed_cmd',
+                'lvdt/left/raw', 'his/pressure/p1', 'parameter_events'} <= names, names
+        assert '/motor_drive' in bag.context.node_parameters
+    results = json.loads((out / 'results.json').read_text())
+    step = {r['label']: r for r in results['step']}
+    release = {r['label']: r for r in results['release']}
+    print(f'\nhardware mode: step peaks passive {step["passive"]["peak_roll_deg"]:.3f}, '
+          f'aggressive {step["aggressive"]["peak_roll_deg"]:.3f} deg; settling passive '
+          f'{step["passive"]["settling_time_s"]} s, aggressive '
+          f'{step["aggressive"]["settling_time_s"]} s; release settling passive '
+          f'{release["passive"]["settling_time_s"]} s, aggressive '
+          f'{release["aggressive"]["settling_time_s"]} s')
+    # The measured roll (LVDTs through the 16-bit ADC) against the topic path's 4.560 deg.
+    assert abs(step['passive']['peak_roll_deg'] - 4.56) < 0.1
+    assert step['aggressive']['peak_roll_deg'] < step['passive']['peak_roll_deg'] - 1.0
+    for runs in (step, release):
+        assert runs['aggressive']['settling_time_s'] is not None
+        assert runs['passive']['settling_time_s'] is not None
+        assert runs['aggressive']['settling_time_s'] < 0.8 * runs['passive']['settling_time_s']
+        assert runs['aggressive']['max_travel_m'] > 0.0
+    # The report again, from the run folder alone.
+    again = subprocess.run([str(EXE), '--report-only', str(out), '--out',
+                            str(tmp_path / 'again')], capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    _same_report(out, tmp_path / 'again')
