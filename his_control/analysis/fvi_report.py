@@ -16,14 +16,21 @@ are over-parameterised or the fit is unstable, unless asked for (``--allow-unsta
 Files of a run folder:
 
 ``points.csv``  one row per line: ``segment, f_hz, re, im, magnitude, phase_deg, std,
-                coherence, snr_db, input_amplitude, output_amplitude, periods, samples``;
-                the response in SI (rad per N·m), ``std`` its complex standard uncertainty
+                coherence, snr_db, input_amplitude, output_amplitude, periods, samples,
+                kind``; the response in SI (rad per N·m), ``std`` its complex standard
+                uncertainty, ``kind`` the segment's (``probe`` points are not fitted)
 ``raw.npz``     stamps (ns) and values of the input (held command or measured moment, N·m),
                 the measured roll (rad), the commands, and the plan (windows, lines)
 ``params.yaml`` the sweep's parameters (``fvi_sweep: ros__parameters:``)
-``model.yaml``  the identified model (project model format, fit metrics in the extra keys)
+``model.yaml``  the identified model (project model format, fit metrics in the extra keys,
+                the resonance with its standard uncertainties)
 ``bode.png``    measured points with error bars, the fit, the reference model if any
-``report.md``   the fit, poles, and the comparison with the reference
+``report.md``   the fit, poles, the resonance and how well it is known, every point's
+                coherence, SNR and uncertainty, the stages (ranging, refinement), and the
+                comparison with the reference
+
+The fit takes the points of every segment but the probe's (their ``kind``), less those below
+``fit.min_coherence`` / ``fit.min_snr_db`` (:mod:`his_control.core.fvi.quality`).
 """
 from __future__ import annotations
 
@@ -42,12 +49,14 @@ import yaml
 
 from his_control.analysis.output_dir import make_output_dir, plan_output_dir
 from his_control.core.errors import HisControlError, ModelError
-from his_control.core.fvi import (UNITS, ExcitationPlan, FrfPoint, FviParams, FviSession,
-                                  Segment, Signal, estimate_segment)
+from his_control.core.fvi import (PROBE, UNITS, ExcitationPlan, FrfPoint, FviParams,
+                                  FviSession, Resonance, Segment, Signal, below_thresholds,
+                                  estimate_segment, fit_candidates, fit_frf, resonance,
+                                  response_std)
 from his_control.core.model_io import INPUT_UNITS, OUTPUT_UNITS, PlantModel, dump_model, \
     load_model
 from his_control.core.params import from_flat, load_node_yaml, to_flat
-from his_control.core.tf_fit import FitParams, FitResult, fit_tf
+from his_control.core.tf_fit import FitParams, FitResult
 from his_control.resources import config_path
 from his_control.analysis.plotting import pyplot
 
@@ -58,7 +67,11 @@ NODE = 'fvi_sweep'
 NODE_ONLY = ('future_stamp_tolerance_s', 'roll_topic', 'roll_type', 'roll_joint',
              'input_topic', 'input_joint', 'output_dir', 'autostart')
 CSV_FIELDS = ('segment', 'f_hz', 're', 'im', 'magnitude', 'phase_deg', 'std', 'coherence',
-              'snr_db', 'input_amplitude', 'output_amplitude', 'periods', 'samples')
+              'snr_db', 'input_amplitude', 'output_amplitude', 'periods', 'samples', 'kind')
+#: How the resonance's uncertainty is obtained (report, model.yaml).
+UNCERTAINTY_METHOD = ('linearised fit covariance: (J^T J)^-1 times the reduced chi-square, '
+                      'through w_n = sqrt(a0), zeta = a1 / (2 sqrt(a0)) (or the least damped '
+                      'pole pair)')
 #: Data units of points.csv and raw.npz.
 SI = ('N*m', 'rad')
 
@@ -74,7 +87,7 @@ def write_points_csv(path: str | Path, points: Sequence[FrfPoint]) -> None:
             w.writerow([p.segment, repr(p.f_hz), repr(p.g.real), repr(p.g.imag),
                         repr(p.magnitude), repr(p.phase_deg), repr(p.std), repr(p.coherence),
                         repr(p.snr_db), repr(p.input_amplitude), repr(p.output_amplitude),
-                        p.periods, p.samples])
+                        p.periods, p.samples, p.kind])
 
 
 def read_points_csv(path: str | Path) -> list[FrfPoint]:
@@ -100,7 +113,8 @@ def read_points_csv(path: str | Path) -> list[FrfPoint]:
                 f_hz=num('f_hz'), g=complex(num('re'), num('im')), std=num('std'),
                 coherence=num('coherence'), input_amplitude=num('input_amplitude'),
                 output_amplitude=num('output_amplitude'), periods=int(num('periods', 0)),
-                samples=int(num('samples', 0)), segment=int(num('segment', 0)))
+                samples=int(num('samples', 0)), segment=int(num('segment', 0)),
+                kind=str(r.get('kind') or ''))
         except (ValueError, OverflowError) as exc:
             raise ModelError(f'points file {path}, line {i}: {_short(str(exc))}') from None
         why = unusable_point(point)
@@ -131,34 +145,15 @@ def unusable_point(p: FrfPoint) -> str:
 
 
 def failed_points(points: Sequence[FrfPoint], params: FitParams) -> list[tuple[FrfPoint, str]]:
-    """The points below the quality thresholds of ``params``, each with why.
-
-    Coherence below ``min_coherence`` or signal-to-noise ``20 log10(|G| / u)`` below
-    ``min_snr_db``; a point without a recorded coherence or uncertainty is judged on what it
-    has.
-    """
-    out = []
-    for p in points:
-        why = []
-        if math.isfinite(p.coherence) and p.coherence < params.min_coherence:
-            why.append(f'coherence {p.coherence:.3f} < {params.min_coherence:g}')
-        if math.isfinite(p.std) and p.std >= 0.0 and p.snr_db < params.min_snr_db:
-            why.append(f'SNR {p.snr_db:.1f} dB < {params.min_snr_db:g} dB')
-        if why:
-            out.append((p, ', '.join(why)))
-    return out
+    """The points below the quality thresholds of ``params``, each with why
+    (:func:`his_control.core.fvi.below_thresholds`)."""
+    return below_thresholds(points, params)
 
 
 def fit_points(points: Sequence[FrfPoint], params: FitParams) -> FitResult:
-    """Fit the points (SI) with ``params``; weights from their uncertainties when known."""
-    omega = np.array([p.omega_rad_s for p in points])
-    g = np.array([p.g for p in points])
-    std = np.array([p.std for p in points])
-    if params.weighting == 'uncertainty' and not (np.all(np.isfinite(std)) and
-                                                  np.all(std > 0)):
-        raise ModelError('weighting uncertainty: some points have no usable std (use '
-                         'weighting relative)')
-    return fit_tf(omega, g, std if params.weighting == 'uncertainty' else None, params)
+    """Fit the points (SI) with ``params``; weights from their uncertainties when known
+    (:func:`his_control.core.fvi.fit_frf`)."""
+    return fit_frf(points, params)
 
 
 # --- raw time series -------------------------------------------------------------------------
@@ -299,20 +294,30 @@ def coefficient_errors(model: PlantModel, reference: PlantModel) -> dict[str, fl
 def bode_plot(path: str | Path, points: Sequence[FrfPoint], model: PlantModel | None,
               reference: PlantModel | None, units: tuple[str, str] = SI,
               title: str = 'Forced vibration identification') -> None:
-    """Magnitude (dB) and phase (deg) of the points (error bars: 2 u), fit and reference."""
+    """Magnitude (dB) and phase (deg) of the points (error bars: 2 u), fit and reference;
+    the probe's points (not fitted) apart."""
     plt = pyplot()
 
     scale = INPUT_UNITS[units[0]] / OUTPUT_UNITS[units[1]]  # SI gain -> requested units
-    f = np.array([p.f_hz for p in points])
-    g = np.array([p.g for p in points]) * scale
-    std = np.array([p.std for p in points]) * scale
     fig, (ax_m, ax_p) = plt.subplots(2, 1, sharex=True, figsize=(8, 7))
-    mag = 20 * np.log10(np.abs(g))
-    # 2 u in dB: 20 log10(1 + 2u/|G|) (upper), clipped below at a tenth of |G|.
-    up = 20 * np.log10(1 + 2 * std / np.abs(g))
-    down = -20 * np.log10(np.clip(1 - 2 * std / np.abs(g), 0.1, None))
-    ax_m.errorbar(f, mag, yerr=[down, up], fmt='o', ms=4, capsize=2, label='measured')
-    ax_p.plot(f, np.degrees(np.unwrap(np.angle(g))), 'o', ms=4, label='measured')
+    probe = [p for p in points if p.kind == PROBE]
+    for group, fmt, label in ((fit_candidates(points), 'o', 'measured'),
+                              (probe, 's', 'probe (not fitted)')):
+        if not group:
+            continue
+        hollow = group is probe
+        group = sorted(group, key=lambda p: p.f_hz)
+        f = np.array([p.f_hz for p in group])
+        g = np.array([p.g for p in group]) * scale
+        std = np.array([p.std for p in group]) * scale
+        mag = 20 * np.log10(np.abs(g))
+        # 2 u in dB: 20 log10(1 + 2u/|G|) (upper), clipped below at a tenth of |G|.
+        up = 20 * np.log10(1 + 2 * std / np.abs(g))
+        down = -20 * np.log10(np.clip(1 - 2 * std / np.abs(g), 0.1, None))
+        ax_m.errorbar(f, mag, yerr=[down, up], fmt=fmt, ms=4, capsize=2, label=label,
+                      mfc='none' if hollow else None)
+        ax_p.plot(f, np.degrees(np.unwrap(np.angle(g))), fmt, ms=4, label=label)
+    f = np.array([p.f_hz for p in points])
     fmin, fmax = float(np.min(f)), float(np.max(f))
     grid = np.geomspace(fmin / 1.5, fmax * 1.5, 400)
     for m, style, label in ((model, '-', 'fit'), (reference, '--', 'reference')):
@@ -341,7 +346,8 @@ class Results:
     ``refused``: why no model.yaml was written ('' when it was): too few points, points below
     the quality thresholds, an over-parameterised or unstable fit. ``fit`` is kept even then
     (the report shows it, marked refused); ``model`` is None. ``failed``: the points below
-    the thresholds, each with why.
+    the thresholds, each with why. ``resonance``: the fit's, with its standard
+    uncertainties (None without a fit or a resonance).
     """
 
     folder: Path
@@ -351,6 +357,7 @@ class Results:
     files: dict[str, Path]
     refused: str = ''
     failed: list[tuple[FrfPoint, str]] = field(default_factory=list)
+    resonance: Resonance | None = None
 
 
 @dataclass
@@ -363,6 +370,7 @@ class Analysis:
     refused: str
     failed: list[tuple[FrfPoint, str]]
     report: str
+    resonance: Resonance | None = None
 
 
 def _params_yaml(params: FviParams, node_only: Mapping[str, Any] | None = None) -> str:
@@ -379,16 +387,89 @@ def _fmt_poly(coefs: Sequence[float]) -> str:
     return ' + '.join(terms).replace('+ -', '- ')
 
 
+def resonance_extra(res: Resonance | None) -> dict[str, Any]:
+    """The resonance for a model file's extra keys (Hz, damping ratio, standard
+    uncertainties) and how they were obtained; empty without one."""
+    if res is None:
+        return {}
+    return {'resonance_hz': float(res.f_hz), 'resonance_hz_std': float(res.f_std_hz),
+            'damping_ratio': float(res.zeta), 'damping_ratio_std': float(res.zeta_std),
+            'uncertainty_method': UNCERTAINTY_METHOD}
+
+
+def _pct(x: float) -> str:
+    return f'{100 * x:.3g} %' if math.isfinite(x) else 'unknown'
+
+
+def resonance_lines(fit: FitResult, res: Resonance | None,
+                    points: Sequence[FrfPoint]) -> list[str]:
+    """How well the fit knows the plant: the resonance with its uncertainties, and the
+    largest uncertainty of the fitted response over the fitted points' band."""
+    lines = ['## How well the fit knows the plant', '']
+    if res is None:
+        lines += ['The fit has no resonance (no complex pole pair).', '']
+    else:
+        lines += ['| | value | standard uncertainty (k = 1) | relative | expanded (k = 2) |',
+                  '|---|---|---|---|---|',
+                  f'| natural frequency f_n (Hz) | {res.f_hz:.6g} | {res.f_std_hz:.3g} | '
+                  f'{_pct(res.wn_rel)} | {_pct(2 * res.wn_rel)} |',
+                  f'| damping ratio zeta | {res.zeta:.5g} | {res.zeta_std:.3g} | '
+                  f'{_pct(res.zeta_rel)} | {_pct(2 * res.zeta_rel)} |', '',
+                  f'Uncertainties by {UNCERTAINTY_METHOD}: cheap enough for the sweep to '
+                  'judge each refinement pass while it runs, and accurate while they are '
+                  'small (a Monte-Carlo over the points would refit hundreds of times for '
+                  'the same figure); the reduced chi-square scaling widens them when the '
+                  'model does not fit the points within their uncertainties.', '']
+    f = np.array(sorted(p.f_hz for p in points))
+    if f.size:
+        grid = np.geomspace(float(f[0]), float(f[-1]), 200)
+        rel = response_std(fit, 2 * np.pi * grid) / np.abs(fit.tf.freqresp(2 * np.pi * grid))
+        if np.any(np.isfinite(rel)):
+            k = int(np.nanargmax(rel))
+            lines += [f'The fitted response\'s standard uncertainty over {grid[0]:.3g}-'
+                      f'{grid[-1]:.3g} Hz: at most {_pct(float(rel[k]))} of |G| (at '
+                      f'{grid[k]:.3g} Hz), median {_pct(float(np.nanmedian(rel)))}.', '']
+    return lines
+
+
+def points_table(points: Sequence[FrfPoint], failed: Sequence[tuple[FrfPoint, str]],
+                 units: tuple[str, str]) -> list[str]:
+    """Every point with its quality: coherence, SNR, relative uncertainty, and whether it
+    was fitted (a probe's never is)."""
+    scale = INPUT_UNITS[units[0]] / OUTPUT_UNITS[units[1]]
+    why = {id(p): w for p, w in failed}
+    lines = ['## Points', '',
+             'Each line: the moment amplitude it was measured at, the response G, its '
+             'relative standard uncertainty u(G) / magnitude, SNR = 20 log10(magnitude / '
+             'u(G)) and the coherence over the periods.', '',
+             f'| segment | kind | f (Hz) | moment (N*m) | magnitude ({units[1]} per '
+             f'{units[0]}) | phase (deg) | u(G) / magnitude (%) | SNR (dB) | coherence | '
+             'fitted |', '|---|---|---|---|---|---|---|---|---|---|']
+    for p in points:
+        fitted = 'no: probe' if p.kind == PROBE else \
+            (f'no: {why[id(p)]}' if id(p) in why else 'yes')
+        rel = 100 * p.std / p.magnitude if math.isfinite(p.std) else math.nan
+        lines.append(f'| {p.segment + 1} | {p.kind or "-"} | {p.f_hz:.6g} | '
+                     f'{p.input_amplitude:.4g} | {p.magnitude * scale:.5g} | '
+                     f'{p.phase_deg:.2f} | {rel:.3g} | {p.snr_db:.1f} | {p.coherence:.4f} | '
+                     f'{fitted} |')
+    lines.append('')
+    return lines
+
+
 def analyse_points(points: Sequence[FrfPoint], params: FviParams,
-                   reference: PlantModel | None = None, note: str = '') -> Analysis:
+                   reference: PlantModel | None = None, note: str = '',
+                   stages: Sequence[str] = ()) -> Analysis:
     """Fit the points and judge the fit; the report text. Writes nothing.
 
-    Points below ``fit.min_coherence`` or ``fit.min_snr_db`` are left out of the fit (the
+    The probe's points (kind ``probe``) are reported, never fitted. Points below
+    ``fit.min_coherence`` or ``fit.min_snr_db`` are left out of the fit (the
     report lists them and why). The model is refused (``Analysis.refused`` says why,
-    ``model`` None) when there are no points, when half of them or more are below the
+    ``model`` None) when there are no points to fit, when half of them or more are below the
     thresholds (a sweep of noise, a rig that did not answer), when the orders have more
     coefficients than the good points can check (unless ``fit.allow_overparameterised``) or
-    when the fit is unstable (unless ``fit.allow_unstable``).
+    when the fit is unstable (unless ``fit.allow_unstable``). ``stages``: what the sweep's
+    stages did (ranging, refinement), one paragraph each.
     """
     fp = params.fit
     units = UNITS[params.model_units]
@@ -396,25 +477,30 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
     model: PlantModel | None = None
     errors = None
     refused = ''
-    failed = failed_points(points, fp)
+    fitted = fit_candidates(points)
+    n_probe = len(points) - len(fitted)
+    failed = failed_points(fitted, fp)
     lines = ['# Forced vibration identification', '']
     if note:
         lines += [f'**{note}**', '']
-    lines += [f'{len(points)} point(s), {params.excitation} excitation, '
-              f'{params.f_min_hz:g}-{params.f_max_hz:g} Hz, amplitude {params.amplitude_nm:g} '
-              'N*m.', '']
+    amplitude = 'amplitudes ranged from a probe' if params.ranging.enabled else \
+        f'amplitude {params.amplitude_nm:g} N*m'
+    probes = f' ({n_probe} of the probe, not fitted)' if n_probe else ''
+    lines += [f'{len(points)} point(s){probes}, {params.excitation} excitation, '
+              f'{params.f_min_hz:g}-{params.f_max_hz:g} Hz, {amplitude}.', '']
+    lines += [line for text in stages for line in (text, '')]
     bad = {id(p) for p, _ in failed}
-    good = [p for p in points if id(p) not in bad]
+    good = [p for p in fitted if id(p) not in bad]
     over = fp.overparameterised(len(good)) if good else ''
-    if failed and 2 * len(failed) >= len(points):
+    if failed and 2 * len(failed) >= len(fitted):
         shown = '; '.join(f'{p.f_hz:.4g} Hz ({why})' for p, why in failed[:4])
         more = f'; and {len(failed) - 4} more' if len(failed) > 4 else ''
-        refused = (f'{len(failed)} of {len(points)} point(s) below the quality thresholds '
+        refused = (f'{len(failed)} of {len(fitted)} point(s) below the quality thresholds '
                    f'(coherence >= {fp.min_coherence:g}, SNR >= {fp.min_snr_db:g} dB): '
                    f'{shown}{more}')
     try:
-        if not points:
-            raise ModelError('no points')
+        if not fitted:
+            raise ModelError('no points' + (' but the probe\'s' if n_probe else ''))
         if not good:
             raise ModelError(refused)
         if over and not fp.allow_overparameterised:
@@ -424,17 +510,22 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
     except HisControlError as exc:
         refused = refused or str(exc)
     if fit is not None and failed and not refused:
-        lines += [f'{len(failed)} of {len(points)} point(s) below the quality thresholds '
+        lines += [f'{len(failed)} of {len(fitted)} point(s) below the quality thresholds '
                   'left out of the fit (listed below).', '']
     if fit is not None and not refused and not fit.tf.is_stable() and not fp.allow_unstable:
         rhp = [p for p in fit.tf.poles() if p.real >= 0.0]
         refused = (f'the fit is unstable: {len(rhp)} pole(s) with Re >= 0 (' + ', '.join(
             f'{z.real:.4g}{z.imag:+.4g}j' for z in rhp[:4]) + '); fit.allow_unstable to '
             'write it anyway (his_fvi_analyze --allow-unstable)')
+    res = resonance(fit) if fit is not None else None
     if fit is not None:
+        ranged = {'ranged_amplitude_nm': [float(min(p.input_amplitude for p in good)),
+                                          float(max(p.input_amplitude for p in good))]} \
+            if params.ranging.enabled else {}
         shown_model = fit.to_model(*units, data_units=SI, extra={
             'source': 'fvi_sweep', 'excitation': params.excitation,
-            'band_hz': [params.f_min_hz, params.f_max_hz], 'amplitude_nm': params.amplitude_nm})
+            'band_hz': [params.f_min_hz, params.f_max_hz], 'amplitude_nm': params.amplitude_nm,
+            **ranged, **resonance_extra(res)})
         if refused:
             lines += [f'**Model refused, no model.yaml written: {refused}**', '',
                       f'The fit, for information ({units[1]} per {units[0]}):', '']
@@ -454,6 +545,7 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
         lines += [f'| {p.pole.real:.4f} {p.pole.imag:+.4f}j | {p.natural_frequency_hz:.4f} | '
                   f'{p.damping:.4f} |' for p in fit.poles()]
         lines.append('')
+        lines += resonance_lines(fit, res, good)
         if reference is not None and model is not None:
             errors = coefficient_errors(model, reference)
             if errors is not None:
@@ -469,7 +561,9 @@ def analyse_points(points: Sequence[FrfPoint], params: FviParams,
         lines += [f'| {p.f_hz:.6g} | {p.coherence:.4f} | {p.snr_db:.1f} | {why} |'
                   for p, why in failed]
         lines.append('')
-    return Analysis(fit, model, errors, refused, failed, '\n'.join(lines) + '\n')
+    if points:
+        lines += points_table(points, failed, units)
+    return Analysis(fit, model, errors, refused, failed, '\n'.join(lines) + '\n', res)
 
 
 def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviParams,
@@ -484,7 +578,8 @@ def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviPar
     the report. ``node_only``: the node's own parameters read from a run's file
     (:data:`NODE_ONLY`), written to params.yaml after ``params``.
     """
-    analysis = analyse_points(points, params, reference, note)
+    stages = session.planner.summary if session is not None else ()
+    analysis = analyse_points(points, params, reference, note, stages)
     out = make_output_dir(folder)
     files = {'points': out / 'points.csv', 'params': out / 'params.yaml'}
     write_points_csv(files['points'], points)
@@ -504,7 +599,8 @@ def write_results(folder: str | Path, points: Sequence[FrfPoint], params: FviPar
         bode_plot(files['bode'], points, model, reference, UNITS[params.model_units])
     files['report'] = out / 'report.md'
     files['report'].write_text(analysis.report)
-    return Results(out, fit, model, analysis.errors, files, analysis.refused, analysis.failed)
+    return Results(out, fit, model, analysis.errors, files, analysis.refused, analysis.failed,
+                   analysis.resonance)
 
 
 # --- command line ----------------------------------------------------------------------------

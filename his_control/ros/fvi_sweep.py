@@ -21,10 +21,19 @@ The rig does not move until the node is activated (``configure`` then ``activate
   ``/diagnostics`` ERROR, progress); the measured points are still written. Deactivating is an
   immediate stop: one zero moment, then silence.
 
+For a rig nobody has identified, ``ranging.*`` runs a short probe first and sizes the
+sweep's moments (and settle) from it, and ``refine.*`` adds lines around the resonance after
+the sweep until it is known within tolerance (:mod:`his_control.core.fvi.stages`); both off
+by default. The plan then grows stage by stage, always one plan from one start.
+
 Progress: ``fvi/progress`` (diagnostic_msgs/DiagnosticStatus, STATE_QOS) on every event and
 once a second: ``level`` OK / WARN / ERROR, ``message`` the text logged, ``values`` state,
-step, steps, frequency_hz, amplitude_nm, time_left_s, points, peak_roll_deg, reason, output,
-plan_start_ns and plan (the excitation that ran, JSON: ``core.fvi.plan_to_json``).
+stage (probe, sweep, refine), step, steps, frequency_hz, amplitude_nm, time_left_s, points,
+peak_roll_deg, reason, output, resonance_hz, resonance_hz_std, damping_ratio,
+damping_ratio_std (the written fit's, standard uncertainties; empty before),
+resonance_within_tolerance (the refinement's verdict: yes, no or empty), plan_start_ns and
+plan (the excitation that ran, JSON: ``core.fvi.plan_to_json``: every segment so far, the
+probe's included, kind ``probe``).
 """
 from __future__ import annotations
 
@@ -48,7 +57,7 @@ from std_srvs.srv import Trigger
 from his_control.analysis.fvi_report import Results, write_results
 from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.fvi import (FviEvent, FviParams, FviSession, build_plan, check_plan,
-                                  plan_to_json)
+                                  plan_to_json, probe_plan)
 from his_control.core.model_io import PlantModel, load_model
 from his_control.core.params import param
 from his_control.core.stamp_gate import StampGate
@@ -153,6 +162,7 @@ class FviSweepNode(ManagedNode):
         p = self.binding.value
         try:
             plan = build_plan(p)
+            probe = probe_plan(p) if p.ranging.enabled else None
             self.reference = load_model(config_path(p.reference_model)) \
                 if p.reference_model else None
             check_output_dir(p.output_dir)
@@ -175,17 +185,22 @@ class FviSweepNode(ManagedNode):
                 JointState, p.input_topic, self._on_input_joint, RECORD_QOS))
         self._pub_moment = self.create_lifecycle_publisher(
             WrenchStamped, 'disturbance/roll_moment', STREAM_QOS)
+        first = '' if probe is None else (
+            f'a probe of {probe.lines_hz.size} line(s) at {p.ranging.probe_amplitude_nm:g} '
+            f'N*m ({probe.duration_ns / 1e9:.0f} s) sizes ')
+        more = '; then refinement passes around the resonance' if p.refine.enabled else ''
         self.get_logger().info(
-            f'configured: {p.excitation}, {len(plan.segments)} segment(s), '
+            f'configured: {first}{p.excitation}, {len(plan.segments)} segment(s), '
             f'{plan.lines_hz.size} line(s) {p.f_min_hz:g}-{p.f_max_hz:g} Hz, '
-            f'{plan.duration_ns / 1e9:.0f} s of rig time; roll from {p.roll_topic} '
-            f'({p.roll_type}), limit {p.roll_limit_deg:g} deg')
+            f'{plan.duration_ns / 1e9:.0f} s of rig time{" as configured" if first else ""}'
+            f'{more}; roll from {p.roll_topic} ({p.roll_type}), limit '
+            f'{p.roll_limit_deg:g} deg')
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         p = self.binding.value
         try:
-            self.session = FviSession(p, build_plan(p), roll_source=p.roll_topic,
+            self.session = FviSession(p, roll_source=p.roll_topic,
                                       moment_source=p.input_topic)
         except HisControlError as exc:
             self.get_logger().error(f'activate refused: {exc}')
@@ -377,10 +392,14 @@ class FviSweepNode(ManagedNode):
             self.get_logger().error(f'{self._last_event} (see {folder}/report.md)')
         elif self.results.model is not None and fit is not None:
             m = self.results.model
+            res = self.results.resonance
+            known = '' if res is None else (
+                f'; resonance {res.f_hz:.5g} Hz +/- {100 * res.wn_rel:.2g} %, damping '
+                f'{res.zeta:.4g} +/- {100 * res.zeta_rel:.2g} % (standard uncertainties)')
             self.get_logger().info(
                 f'identified num {[float(f"{c:.6g}") for c in m.tf.num]} den '
                 f'{[float(f"{c:.6g}") for c in m.tf.den]} ({m.output_unit} per '
-                f'{m.input_unit}); fit error {100 * fit.rms_rel_error:.2f} % rms')
+                f'{m.input_unit}); fit error {100 * fit.rms_rel_error:.2f} % rms{known}')
         self.get_logger().info(f'results in {folder}')
         self._publish_progress()
 
@@ -415,8 +434,10 @@ class FviSweepNode(ManagedNode):
             return
         pr = s.progress()
         level = DiagnosticStatus.ERROR if pr.state in ('aborting', 'aborted') else self._level
+        res = self.results.resonance if self.results is not None else None
+        verdict = s.planner.converged
         values: dict[str, object] = {
-            'state': pr.state, 'step': pr.segment, 'steps': pr.segments,
+            'state': pr.state, 'stage': pr.stage, 'step': pr.segment, 'steps': pr.segments,
             'frequency_hz': f'{pr.f_hz:.6g}' if math.isfinite(pr.f_hz) else 'multisine',
             'amplitude_nm': f'{pr.amplitude_nm:.6g}', 'time_left_s': f'{pr.time_left_s:.1f}',
             'points': pr.points, 'peak_roll_deg': f'{pr.peak_roll_deg:.4f}',
@@ -424,6 +445,12 @@ class FviSweepNode(ManagedNode):
             'stamps_refused_future': self._gate.counts['future'],
             'model_refused': self.results.refused if self.results is not None else '',
             'output': str(self.results.folder) if self.results is not None else '',
+            'resonance_hz': '' if res is None else f'{res.f_hz:.8g}',
+            'resonance_hz_std': '' if res is None else f'{res.f_std_hz:.3g}',
+            'damping_ratio': '' if res is None else f'{res.zeta:.8g}',
+            'damping_ratio_std': '' if res is None else f'{res.zeta_std:.3g}',
+            'resonance_within_tolerance': '' if verdict is None else
+            ('yes' if verdict else 'no'),
             # What ran, for an offline analysis of a recording (his_control.analysis.fvi_bag):
             # the plan and the instant it started on the node clock (ns; empty before).
             'plan_start_ns': '' if s.plan_start_ns is None else str(s.plan_start_ns),

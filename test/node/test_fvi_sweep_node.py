@@ -254,6 +254,63 @@ def test_node_identifies_the_plant(ros_context: Any, executor: Any, tmp_path: Pa
     assert abs(u[0]) < 0.05 and u[-1] == 0.0
 
 
+def test_node_ranges_refines_and_publishes_the_plan_as_it_grows(
+        ros_context: Any, executor: Any, tmp_path: Path, lockstep: LockStep) -> None:
+    # Ranging and refinement through the node (issue 16): a probe of 3 lines sizes the sweep,
+    # one refinement pass adds 2 lines and says the (unreachable) tolerance was not met.
+    # fvi/progress carries each stage, the plan as it grows (each a new JSON holding the
+    # last one's segments first, one plan_start_ns) and at the end the resonance with its
+    # standard uncertainties; the node's plan is the session's, every segment that ran.
+    from his_control.core.fvi import PROBE, REFINE, plan_from_json
+    # Short segments (33 s of rig time in all): the settle is 4 time constants of the
+    # probe's fit (1.7 s), the windows 3 periods.
+    rig, fvi, probe = start(ros_context, executor, tmp_path, lockstep=lockstep,
+                            input_source='joint_state', settle_min_s=1.0, measure_min_s=0.5,
+                            ramp_max_s=0.3, **{
+                                'fit.weighting': 'relative', 'ranging.enabled': True,
+                                'ranging.probe_count': 3, 'ranging.max_amplitude_nm': 10.0,
+                                'ranging.settle_time_constants': 4.0,
+                                'refine.enabled': True, 'refine.max_passes': 1,
+                                'refine.lines_per_pass': 2, 'refine.wn_tolerance_pct': 1e-4})
+    assert probe.transition(Transition.TRANSITION_CONFIGURE)
+    assert spin_until(executor, lambda: fvi._pub_moment.get_subscription_count() >= 2, 10.0)
+    assert probe.transition(Transition.TRANSITION_ACTIVATE)
+    assert spin_while_progress(executor, lambda: fvi.results is not None,
+                               lambda: rig.rig.t_ns, 60.0), fvi.session.state
+    lockstep.pace = 'truth'
+    session = fvi.session
+    assert session.state == 'done', session.reason
+    kinds = [seg.kind for seg in session.plan.segments]
+    assert kinds == [PROBE] * 3 + ['sine'] * 3 + [REFINE] * 2
+    assert spin_until(executor, lambda: any(
+        probe.values(s)['state'] == 'done' and probe.values(s)['resonance_hz']
+        for s in probe.progress), 5.0)
+    values = [probe.values(s) for s in probe.progress]
+    assert {'probe', 'sweep', 'refine'} <= {v['stage'] for v in values}
+    texts = [v['plan'] for v in values if v['plan_start_ns']]
+    assert len({v['plan_start_ns'] for v in values if v['plan_start_ns']}) == 1
+    plans = [plan_from_json(t) for i, t in enumerate(texts) if i == 0 or t != texts[i - 1]]
+    assert [len(p.segments) for p in plans] == [3, 6, 8]
+    for a, b in zip(plans, plans[1:]):
+        assert b.segments[:len(a.segments)] == a.segments
+    assert plans[-1] == session.plan
+    last = values[-1]
+    res = fvi.results
+    assert res is not None and res.resonance is not None and res.model is not None
+    assert float(last['resonance_hz']) == pytest.approx(res.resonance.f_hz, rel=1e-7)
+    assert float(last['resonance_hz_std']) > 0 and float(last['damping_ratio_std']) > 0
+    assert last['resonance_within_tolerance'] == 'no'
+    wn = math.sqrt(PLANT.den[2])
+    assert res.resonance.wn_rad_s == pytest.approx(wn, rel=0.02)
+    text = res.files['report'].read_text()
+    assert 'Amplitude ranging:' in text and 'Resonance NOT known within' in text
+    assert text.count('| no: probe |') == 3
+    # The moments stayed within ranging.max_amplitude_nm, the probe's at 1 N*m.
+    u = np.array([v for _, v in probe.moment])
+    assert np.max(np.abs(u)) <= 10.0 + 1e-9
+    assert all(seg.amplitudes_nm == (1.0,) for seg in session.plan.segments[:3])
+
+
 def test_roll_limit_aborts_and_the_moment_ramps_to_zero(ros_context: Any, executor: Any,
                                                         tmp_path: Path,
                                                         lockstep: LockStep) -> None:

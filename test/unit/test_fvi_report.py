@@ -258,3 +258,78 @@ def test_raw_record_that_is_not_an_archive(tmp_path: Path, content: bytes,
     assert main([str(tmp_path), '--from-raw']) == 2
     one_error_line(capsys, 'numpy archive')
     assert sorted(q.name for q in tmp_path.iterdir()) == ['raw.npz']
+
+
+# --- issue 16: a rig nobody has identified: ranging, refinement, how far the fit is trusted ---
+
+@pytest.fixture(scope='module')
+def staged() -> tuple[FviSession, FviParams]:
+    """T0 by multisine with ranging (a probe first) and one refinement pass that cannot reach
+    its tolerance."""
+    params = from_flat(FviParams, {
+        'excitation': 'multisine', 'model_units': 'paper', 'ranging.enabled': True,
+        'refine.enabled': True, 'refine.wn_tolerance_pct': 1e-4, 'refine.max_passes': 1})
+    paper = load_model(config_path('models/paper_t0.yaml'))
+    s = FviSession(params)
+    run_on_rig(s, RigSimulator(SimRigParams(), paper.si()))
+    assert s.state == 'done', s.reason
+    return s, params
+
+
+def test_report_says_how_far_the_fit_is_trusted(staged: tuple[FviSession, FviParams],
+                                                tmp_path: Path) -> None:
+    from his_control.core.fvi import PROBE, resonance
+    session, params = staged
+    paper = load_model(config_path('models/paper_t0.yaml'))
+    res = write_results(tmp_path / 'run', session.points, params, paper, session)
+    text = res.files['report'].read_text()
+    probes = [p for p in session.points if p.kind == PROBE]
+    fitted = [p for p in session.points if p.kind != PROBE]
+    assert len(probes) == 5 and len(fitted) == 20 + 4
+    assert f'{len(session.points)} point(s) (5 of the probe, not fitted)' in text
+    # The stages: what ranging chose, the refinement pass, and that it did not get there.
+    assert 'Amplitude ranging: the probe (5 point(s)) gives the roll noise' in text
+    assert 'Refinement pass 1:' in text and 'Resonance NOT known within' in text
+    # The resonance with its uncertainties, and how they were obtained.
+    assert res.fit is not None and res.resonance == resonance(res.fit)
+    r = res.resonance
+    assert r is not None and 0 < r.wn_rel < 1e-3 and 0 < r.zeta_rel < 1e-2
+    assert f'| natural frequency f_n (Hz) | {r.f_hz:.6g} | {r.f_std_hz:.3g} |' in text
+    assert f'| damping ratio zeta | {r.zeta:.5g} | {r.zeta_std:.3g} |' in text
+    assert 'linearised fit covariance' in text
+    # Every point with its coherence, SNR and uncertainty; the probe's marked not fitted.
+    rows = [line for line in text.splitlines() if line.startswith('| ') and
+            line.endswith(('| yes |', '| no: probe |'))]
+    assert len(rows) == len(session.points)
+    assert sum(row.endswith('| no: probe |') for row in rows) == 5
+    for p, row in zip(session.points, rows):
+        assert f'| {p.coherence:.4f} |' in row and f'| {p.snr_db:.1f} |' in row
+    # model.yaml: the fit of the fitted points only, the resonance with its uncertainties.
+    model = load_model(res.files['model'])
+    assert model.extra['fit_points'] == len(fitted)
+    assert model.extra['resonance_hz'] == pytest.approx(r.f_hz, rel=1e-12)
+    assert model.extra['resonance_hz_std'] == pytest.approx(r.f_std_hz, rel=1e-12)
+    assert model.extra['damping_ratio_std'] == pytest.approx(r.zeta_std, rel=1e-12)
+    lo, hi = model.extra['ranged_amplitude_nm']
+    assert 0 < lo <= hi <= params.ranging.max_amplitude_nm
+    assert 'linearised' in model.extra['uncertainty_method']
+    # points.csv keeps the kinds: the offline fit leaves the probe out, from the points or
+    # from the raw record, and gives the node's model.
+    assert read_points_csv(res.files['points']) == session.points
+    for extra in ([], ['--from-raw']):
+        out = tmp_path / f'again{len(extra)}'
+        assert main([str(res.folder), '--out', str(out)] + extra) == 0
+        again = load_model(out / 'model.yaml')
+        np.testing.assert_allclose(np.r_[again.tf.num, again.tf.den],
+                                   np.r_[model.tf.num, model.tf.den], rtol=1e-9)
+        assert again.extra['fit_points'] == len(fitted)
+
+
+def test_a_sweep_aborted_in_its_probe_fits_nothing(staged: tuple[FviSession, FviParams],
+                                                   tmp_path: Path) -> None:
+    # Only the probe's points: reported, never fitted; no model.
+    session, params = staged
+    probes = [p for p in session.points if p.kind == 'probe']
+    res = write_results(tmp_path / 'probe_only', probes, params)
+    assert res.model is None and "no points but the probe's" in res.refused
+    assert res.files['report'].read_text().count('| no: probe |') == 5
