@@ -28,7 +28,7 @@ from his_control.core.estimation import RollEstimatorParams
 from his_control.core.lqr import LqrDesignParams
 from his_control.core.lti import FloatArray, TransferFunction, observability_form, simulate
 from his_control.core.model_io import PlantModel, load_model
-from his_control.core.params import from_flat
+from his_control.core.params import flat_fields, from_flat
 from his_control.core.rig_description import load_node_config
 from his_control.resources import config_path
 from his_control.analysis.plotting import pyplot
@@ -44,6 +44,16 @@ class Identification:
     open_loop: Path | None = None
     model: PlantModel | None = None
     closed_loop: dict[str, Path] = field(default_factory=dict)
+    #: The parameters the controller and the estimator ran with (node -> flat names, e.g.
+    #: from a recording); a node not here is read from its config file.
+    node_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def params_of(self, node: str) -> dict[str, Any]:
+        """``node``'s parameters: as recorded, else its config file's."""
+        found = self.node_params.get(node)
+        if found:
+            return dict(found)
+        return load_node_config(config_path(f'{node}.yaml'), node)
 
 
 @dataclass(frozen=True)
@@ -207,11 +217,12 @@ def identification_section(out: Path, ident: Identification) -> tuple[list[str],
                              'damping': z0}
     shutil.copy(ident.open_loop / 'bode.png', out / 'fvi_open_loop.png')
     lines += ['![open-loop Bode: FVI points, fit, paper T0](fvi_open_loop.png)', '']
-    ctrl = load_node_config(config_path('lqr_controller.yaml'), 'lqr_controller')
+    ctrl = ident.params_of('lqr_controller')
     design = from_flat(LqrDesignParams, {k[len('design.'):]: v for k, v in ctrl.items()
                                          if k.startswith('design.')})
-    est = from_flat(RollEstimatorParams,
-                    load_node_config(config_path('roll_estimator.yaml'), 'roll_estimator'))
+    known = flat_fields(RollEstimatorParams)
+    est = from_flat(RollEstimatorParams, {k: v for k, v in ident.params_of(
+        'roll_estimator').items() if k in known})
     results = design_both(model, design, est, 200.0)
     lines += ['## LQR designed from the identified model', '',
               '| preset | gains K (paper units) | paper eq. 8 / 10 | LQG closed-loop poles '
@@ -369,11 +380,17 @@ def step_figure(out: Path, tf: TransferFunction, results: list[PresetResult]) ->
 
 
 def write_report(out: Path, runs: list[DropRun],
-                 ident: Identification | None = None) -> Path:
-    """Write README.md, results.json, the CSV traces and the PNG figures; the README path."""
+                 ident: Identification | None = None, rig: str = 'sim') -> Path:
+    """Write README.md, results.json, the CSV traces and the PNG figures; the README path.
+    ``rig``: 'sim' or 'hardware' (the title; on the hardware rig the roll is the measured
+    one, and the estimate's error is against it)."""
     out.mkdir(parents=True, exist_ok=True)
     by_mode = results_by_mode(runs)
-    lines = [f'# his_control: the experiment on the simulated rig (version {__version__})', '']
+    where = 'simulated rig' if rig == 'sim' else 'hardware rig'
+    lines = [f'# his_control: the experiment on the {where} (version {__version__})', '']
+    if rig != 'sim':
+        lines += ['The roll is the measured one (the LVDTs, `roll/measured`); the estimate\'s '
+                  'rms error is against it.', '']
     ident_numbers: dict = {}
     if ident is not None and ident.model is not None:
         section, ident_numbers = identification_section(out, ident)

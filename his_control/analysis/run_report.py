@@ -36,7 +36,8 @@ from his_control.core.closed_loop import DropTrace
 from his_control.core.errors import HisControlError
 from his_control.core.units import NS, stamp_ns
 from his_control.core.yaml_io import YamlError, load_yaml_file
-from his_control.recording.bag_reader import Bag, BagReadError, joint_field, read_bag
+from his_control.recording.bag_reader import (Bag, BagReadError, joint_field, parameters_at,
+                                              read_bag)
 
 MANIFEST = 'run.yaml'
 RIGS = ('sim', 'hardware')
@@ -324,11 +325,15 @@ def build_report(folder: Path, out: Path) -> Path:
                 raise RunFolderError(f'stage {stage.name}: the sweep in its bag gives no '
                                      f'model: {res.refused}')
             ident.open_loop, ident.model = res.folder, res.model
+            # The design as the run had it: the controller's and estimator's parameters
+            # recorded with the sweep.
+            ident.node_params = {node: parameters_at(bag, f'/{node}')
+                                 for node in ('lqr_controller', 'roll_estimator')}
         elif res.model is not None:
             ident.closed_loop[stage.preset] = res.folder
         else:
             notes.append(f'stage {stage.name}: no closed-loop model: {res.refused}')
-    path = write_report(out, runs, ident)
+    path = write_report(out, runs, ident, manifest.rig)
     if notes:
         with open(path, 'a') as f:
             f.write('\n'.join(['', '## Notes on the recordings', ''] +

@@ -129,6 +129,7 @@ class Job:
         self.op, self.graph, self.rig, self.args = op, graph, rig, args
         self.run_dir, self.manifest, self.rtf = run_dir, manifest, rtf
         self.model_file: str | None = None
+        self.active: StageRecorder | None = None       # the recorder of the running stage
 
     def _recorder(self, stage: Stage) -> StageRecorder:
         n = len(self.manifest.stages)
@@ -143,19 +144,29 @@ class Job:
         """Run ``body`` with a recorder for ``stage``; the manifest says how it ended."""
         self.manifest.save(self.run_dir)
         rec = self._recorder(stage)
+        self.active = rec
         try:
             body(rec)
             rec.finish(self.op.rig_time_ns())
         except BaseException as exc:
-            stage.status = f'failed: {exc}'.splitlines()[0]
+            why = 'interrupted (Ctrl-C)' if isinstance(exc, KeyboardInterrupt) else \
+                (str(exc).splitlines() or [type(exc).__name__])[0]
+            stage.status = f'failed: {why}'
             self.manifest.save(self.run_dir)
-            try:
-                rec.stop()
-            except StageError:
-                pass
-            raise
+            raise      # the recorder goes on until the rig is safe: close_recording()
+        self.active = None
         stage.status = 'done'
         self.manifest.save(self.run_dir)
+
+    def close_recording(self) -> None:
+        """Stop the recorder of a stage that failed (after the rig is made safe, so the
+        bag holds the stop too)."""
+        rec, self.active = self.active, None
+        if rec is not None:
+            try:
+                rec.stop()
+            except StageError as exc:
+                progress(f'  the stage\'s recorder: {exc}')
 
     def sweep(self, label: str, closed_loop: str | None) -> Path:
         """One sweep (open loop: ``closed_loop`` None), recorded; the node's result folder."""
@@ -481,6 +492,7 @@ def main(argv: list[str] | None = None) -> int:
                         progress(f'  {line}')
                 except BaseException as again:  # noqa: BLE001 (a second Ctrl-C, a dead graph)
                     progress(f'  could not make the rig safe: {again}')
+                job.close_recording()
                 raise
         progress('report: from the stages\' bags')
         try:

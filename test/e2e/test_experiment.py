@@ -86,6 +86,23 @@ def test_main_job_short_run(tmp_path: Path) -> None:
         (tmp_path / 'again' / 'results.json').read_text()
     for csv in out.glob('*.csv'):
         assert csv.read_bytes() == (tmp_path / 'again' / csv.name).read_bytes(), csv.name
+    # One stage again, into the same run folder: a new bag, the old one kept, the report
+    # (in report/ inside the run) made of the newest of each stage, the first one untouched.
+    first = (out / 'README.md').read_text()
+    more = subprocess.run([str(exe), '--run', str(out), '--stages', 'drops', '--modes', 'step',
+                           '--runs', 'passive', '--duration', '8', '--speed', '4'],
+                          capture_output=True, text=True, timeout=600)
+    assert more.returncode == 0, more.stdout[-3000:] + more.stderr[-3000:]
+    stages = yaml.safe_load((out / 'run.yaml').read_text())['stages']
+    assert [s['name'] for s in stages][-2:] == ['fvi_aggressive_closed_loop',
+                                                'drop_step_passive_2']
+    assert all(s['status'] == 'done' for s in stages)
+    assert 'the estimator restarts on it' in more.stdout     # the run's identified model
+    assert (out / 'README.md').read_text() == first
+    assert (out / 'report' / 'drop_step_passive.csv').read_bytes() != \
+        (out / 'drop_step_passive.csv').read_bytes()
+    assert (out / 'report' / 'drop_step_moderate.csv').read_bytes() == \
+        (out / 'drop_step_moderate.csv').read_bytes()
 
 
 def test_main_job_refuses_bad_arguments(tmp_path: Path) -> None:

@@ -13,9 +13,12 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 import yaml
@@ -46,38 +49,50 @@ def _same_report(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
-    out = tmp_path / 'run'
+@contextmanager
+def simulated_rig(tmp_path: Path) -> Iterator[tuple[int, Path, SimulatedOperator]]:
+    """The simulated devices and operator on a claimed domain: (domain, the drivers'
+    parameter file, the operator); everything stopped at the end."""
     with claim_domain() as claim:
         domain = claim.domain_id
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain)
-        probe = operator = None
+        operator = None
         try:
             with Graph(domain, tmp_path / 'device_logs') as graph:
                 _, params = start_devices(graph, tmp_path, RTF)
                 probe = GraphProbe(ctx, graph, 'device_probe', param_nodes=())
-                probe.wait('sim_rig serving its devices', lambda: probe is not None and
-                           probe.value('sim_rig: rig', 'devices') == 'can+iio', 60.0)
-                probe.close()       # not spun while the job runs: not a node to be asked
-                probe = None
+                try:
+                    probe.wait('sim_rig serving its devices', lambda: probe.value(
+                        'sim_rig: rig', 'devices') == 'can+iio', 60.0)
+                finally:
+                    probe.close()       # not spun while the job runs: not a node to ask
                 operator = SimulatedOperator(ctx)
-                env = {**os.environ, 'HIS_CONTROL_DOMAIN_HELD': str(domain)}
-                job = subprocess.run(
-                    [str(EXE), '--rig', 'hardware', '--sim-time', '--yes', '--params-file',
-                     str(params), '--domain', str(domain), '--stages', 'drops', '--modes',
-                     'step,release', '--runs', 'passive,aggressive', '--duration', '6',
-                     '--out', str(out)], env=env, capture_output=True, text=True,
-                    timeout=1500)
+                yield domain, params, operator
                 graph.check_alive()
         finally:
             if operator is not None:
                 operator.close()
-            if probe is not None:
-                probe.close()
             rclpy.try_shutdown(context=ctx)
+
+
+def _job(domain: int, params: Path, *args: str) -> list[str]:
+    return [str(EXE), '--rig', 'hardware', '--sim-time', '--yes', '--params-file', str(params),
+            '--domain', str(domain), *args]
+
+
+def _env(domain: int) -> dict[str, str]:
+    return {**os.environ, 'HIS_CONTROL_DOMAIN_HELD': str(domain)}
+
+
+def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
+    out = tmp_path / 'run'
+    with simulated_rig(tmp_path) as (domain, params, operator):
+        job = subprocess.run(_job(domain, params, '--stages', 'drops', '--modes', 'step,release',
+                                  '--runs', 'passive,aggressive', '--duration', '6', '--out',
+                                  str(out)), env=_env(domain), capture_output=True, text=True,
+                             timeout=1500)
     assert job.returncode == 0, job.stdout[-4000:] + job.stderr[-3000:]
-    assert operator is not None
     asked = [r for r, _ in operator.done]
     assert asked.count('rest') == 2 and asked.count('drop') == 2, operator.done
     assert asked.count('hold') == 2 and asked.count('release') == 2, operator.done
@@ -92,7 +107,7 @@ def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
         # the hardware rig has no truth: the job neither read nor recorded it
         assert 'sim/truth' not in names
         assert {'roll/measured', 'roll/estimate', 'actuator/state', 'actuator/speed_cmd',
-                'lvdt/left/raw', 'his/pressure/p1', 'parameter_events'} <= names, names
+                'lvdt/left/displacement', 'his/pressure/p1', 'parameter_events'} <= names, names
         assert '/motor_drive' in bag.context.node_parameters
     results = json.loads((out / 'results.json').read_text())
     step = {r['label']: r for r in results['step']}
@@ -117,3 +132,35 @@ def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
                            timeout=300)
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
     _same_report(out, tmp_path / 'again')
+
+
+def test_ctrl_c_mid_drop_stops_the_motor_before_the_job_exits(tmp_path: Path) -> None:
+    """SIGINT (a terminal's Ctrl-C) while the aggressive controller drives the motor after a
+    drop: the job makes the controller passive and waits for the motor to stand still, then
+    exits 130; the stage is marked failed, its bag closed."""
+    out = tmp_path / 'run'
+    with simulated_rig(tmp_path) as (domain, params, _operator):
+        job = subprocess.Popen(_job(domain, params, '--stages', 'drops', '--modes', 'step',
+                                    '--runs', 'aggressive', '--duration', '30', '--out',
+                                    str(out)), env=_env(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+        lines = []
+        try:
+            assert job.stdout is not None
+            for line in job.stdout:
+                lines.append(line)
+                if 'drop seen at' in line:
+                    job.send_signal(signal.SIGINT)
+                    break
+            rest, _ = job.communicate(timeout=300)
+        finally:
+            if job.poll() is None:
+                job.kill()
+                job.wait()
+        text = ''.join(lines) + rest
+    assert any('drop seen at' in line for line in lines), text[-3000:]
+    assert job.returncode == 130, text[-3000:]
+    assert 'controller passive: speed command 0' in text and 'motor stopped' in text, text
+    stage = yaml.safe_load((out / 'run.yaml').read_text())['stages'][0]
+    assert stage['status'].startswith('failed'), stage
+    assert read_bag(out / stage['bag']).ok
