@@ -29,18 +29,19 @@ from his_control.core.closed_loop import ChainParams, ControlChain
 from his_control.core.controller import LqrControllerParams
 from his_control.core.errors import HisControlError
 from his_control.core.estimation import RollEstimate, RollEstimatorParams
+from his_control.core.lqr import design_lqr
 from his_control.core.lti import FloatArray, TransferFunction
 from his_control.core.lvdt.params import LvdtDriverParams
 from his_control.core.model_io import load_model, model_from_text
 from his_control.core.params import flat_fields, from_flat
 from his_control.core.rig_description import load_node_config
-from his_control.recording.bag_reader import Bag, BagDecodeError, joint_field
+from his_control.recording.bag_reader import Bag, BagDecodeError, joint_field, parameter_changes
 from his_control.resources import config_path
 from his_control.core.units import NS, stamp_ns
 
 #: Topics a replay reads (inputs, then the recorded outputs it is compared with).
 TOPICS = ('lvdt/left/raw', 'lvdt/right/raw', 'actuator/state', 'roll/estimate',
-          'actuator/speed_cmd')
+          'actuator/speed_cmd', '/parameter_events')
 #: node name -> config file of the nodes of the chain
 _NODE_FILES = {'lvdt_left': 'lvdt_driver.yaml', 'lvdt_right': 'lvdt_driver.yaml',
                'roll_estimator': 'roll_estimator.yaml', 'lqr_controller': 'lqr_controller.yaml'}
@@ -150,6 +151,21 @@ def _stamp(msg: Any) -> int:
     return stamp_ns(msg.header.stamp)
 
 
+def _apply(chain: ControlChain, changed: dict[str, Any], plant: TransferFunction) -> None:
+    """A recorded parameter change of the controller, as the node takes it: the new
+    parameters and, when the design changed, the gains designed again."""
+    if not changed:
+        return
+    ctrl = chain.controller
+    try:
+        params = from_flat(LqrControllerParams, changed, base=ctrl.params)
+        design = design_lqr(plant, params.design) if params.design != ctrl.params.design \
+            else ctrl.design
+        ctrl.swap(params, design)
+    except HisControlError:
+        return                      # the node refused it too
+
+
 def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
                  design_plant_si: TransferFunction | None = None,
                  settle_s: float = 1.0) -> ChainReplay:
@@ -187,6 +203,10 @@ def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
                                'nothing to replay')
     inputs.sort(key=lambda r: r[0])         # stable: same log time keeps reception order
     chain = ControlChain(chain_params, design_plant_si, inputs[0][0])
+    # The controller's parameters as they changed while recording (mode, preset...), applied
+    # at their log times: only when the parameters are the bag's own.
+    changes = parameter_changes(bag, '/lqr_controller') if 'bag' in source else []
+    known = flat_fields(LqrControllerParams)
     from_ns = _stamp(inputs[0][2]) + int(settle_s * NS)
     estimates: dict[int, RollEstimate] = {}
     commands: dict[int, float] = {}
@@ -197,7 +217,10 @@ def replay_chain(bag: Bag, chain_params: ChainParams | None = None,
             estimates[est.t_ns] = est
             commands[est.t_ns] = chain.last_command.speed_rad_s
 
-    for _, topic, msg in inputs:
+    for log_ns, topic, msg in inputs:
+        while changes and changes[0][0] <= log_ns:
+            _, changed, _ = changes.pop(0)
+            _apply(chain, {k: v for k, v in changed.items() if k in known}, design_plant_si)
         t_ns = _stamp(msg)
         before = chain.last_estimate
         if topic == 'actuator/state':

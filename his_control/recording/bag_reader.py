@@ -383,19 +383,31 @@ def parameters_at(bag: Bag, node: str, t_ns: int | None = None) -> dict[str, Any
     full = '/' + node.lstrip('/')
     stored = bag.context.node_parameters
     values = dict(stored.get(full) or stored.get(full.lstrip('/')) or {})
-    if bag.topic_name('/parameter_events') is None:
-        return values
-    for m in bag.on('/parameter_events'):
-        if t_ns is not None and m.log_time_ns > t_ns:
+    for log_ns, changed, deleted in parameter_changes(bag, full):
+        if t_ns is not None and log_ns > t_ns:
             break
+        values.update(changed)
+        for name in deleted:
+            values.pop(name, None)
+    return values
+
+
+def parameter_changes(bag: Bag, node: str) -> list[tuple[int, dict[str, Any], list[str]]]:
+    """(log time ns, new or changed values, deleted names) of every recorded
+    ``/parameter_events`` message of ``node`` (full name), in log-time order; damaged events
+    skipped."""
+    full = '/' + node.lstrip('/')
+    out: list[tuple[int, dict[str, Any], list[str]]] = []
+    if bag.topic_name('/parameter_events') is None:
+        return out
+    for m in bag.on('/parameter_events'):
         try:
             event = bag.decode(m)
         except BagDecodeError:
             continue
         if '/' + str(event.node).lstrip('/') != full:
             continue
-        for p in list(event.new_parameters) + list(event.changed_parameters):
-            values[str(p.name)] = _parameter_value(p.value)
-        for p in event.deleted_parameters:
-            values.pop(str(p.name), None)
-    return values
+        changed = {str(p.name): _parameter_value(p.value)
+                   for p in list(event.new_parameters) + list(event.changed_parameters)}
+        out.append((m.log_time_ns, changed, [str(p.name) for p in event.deleted_parameters]))
+    return out

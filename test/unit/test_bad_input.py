@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from bag_damage import corrupt_chunk
 
 from his_control.core.errors import ConfigError, HisControlError, ModelError
 from his_control.core.estimation import RollEstimator, RollEstimatorParams
@@ -355,9 +356,7 @@ def _damaged(tmp_path: Path, how: str) -> Path:
     if how == 'truncated':
         f.write_bytes(bytes(raw[:len(raw) // 3]))
     elif how == 'corrupted':
-        for k in range(len(raw) // 2, len(raw) // 2 + 64):
-            raw[k] ^= 0x5A
-        f.write_bytes(bytes(raw))
+        corrupt_chunk(f, after_s=4.0)
     elif how == 'bad_metadata':
         (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: [\n')
     return bag

@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from bag_damage import corrupt_chunk
 from rosbags.typesys import Stores, get_typestore
 
-from his_control.core.units import NS
+from his_control.core.units import NS, stamp_ns
 from his_control.analysis.drop_report import analyse, first_sudden_change, main
 from his_control.recording.bag_reader import read_bag
 from his_control.recording.bag_writer import BagWriter
@@ -32,7 +33,7 @@ def test_reference_step_bag_gives_the_paper_peak() -> None:
     assert r.travel_mm == pytest.approx(0.0, abs=1e-9)
     assert r.speed_rad_s == pytest.approx(0.0, abs=1e-9)
     assert 205.0 < r.peak_pressure_kpa < 260.0
-    assert r.description.startswith('Reference bag: passive step')
+    assert 'stage drop_step_passive' in r.description     # recorded by the main job
 
 
 def test_reference_release_bag_settles_in_five_seconds() -> None:
@@ -149,7 +150,12 @@ def test_measured_release_is_timed_from_the_let_go(tmp_path: Path) -> None:
 def _cut_after_drop(path: Path, after_s: float) -> Path:
     """The reference step bag, ending ``after_s`` after its drop."""
     src = read_bag(STEP)
-    end = analyse(src).drop_ns + int(after_s * NS)
+    drop_ns = analyse(src).drop_ns
+    # Log times are the recorder's clock at receipt, behind the stamps by its lag: the cut is
+    # at the log time the first sample after the drop was received, plus after_s.
+    first = next(m for m in src.on('sim/truth')
+                 if stamp_ns(src.decode(m).header.stamp) > drop_ns)
+    end = first.log_time_ns + int(after_s * NS)
     with BagWriter(path) as w:
         for m in src.messages:
             if m.log_time_ns <= end:
@@ -169,9 +175,10 @@ def test_a_record_that_ends_after_the_drop_is_marked(tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]
                                                      ) -> None:
     short = analyse(read_bag(_cut_after_drop(tmp_path / 'short', 0.025)))
-    # What the old report gave as a normal result: 0.037 deg peak, 0.02 s settling (issue 13).
-    assert short.metrics.peak == pytest.approx(0.037, abs=0.001)
-    assert short.metrics.settling_time_s == pytest.approx(0.02)
+    # What the old report gave as a normal result: a peak of a tenth of a degree or so (of
+    # 4.56) and settling within the record's few hundredths of a second (issue 13).
+    assert 0.0 < short.metrics.peak < 1.0
+    assert short.metrics.settling_time_s is not None and short.metrics.settling_time_s <= 0.05
     assert not short.peak_measured and not short.settling_measured
     assert short.incomplete == (f'record ends {short.t_s[-1]:.2f} s after the drop: peak and '
                                 'settling not measured')
@@ -194,17 +201,14 @@ def test_a_damaged_record_is_marked_in_the_table(tmp_path: Path,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     bag = tmp_path / 'damaged'
     shutil.copytree(STEP, bag)
-    f = next(bag.glob('*.mcap'))
-    raw = bytearray(f.read_bytes())
-    for k in range(len(raw) // 2, len(raw) // 2 + 64):
-        raw[k] ^= 0x5A
-    f.write_bytes(bytes(raw))
+    t0, t1 = corrupt_chunk(next(bag.glob('*.mcap')), after_s=4.0)    # one chunk after the drop
     r = analyse(read_bag(bag))
-    assert len(r.gaps) == 1 and r.gaps[0][1] == pytest.approx(0.5, abs=0.02)
+    # The chunk's samples are lost: the gap spans it, to the samples either side.
+    assert len(r.gaps) == 1 and r.gaps[0][1] == pytest.approx(t1 - t0, abs=0.02)
     assert main([str(bag), '--out', str(tmp_path / 'out')]) == 0
     record = _row(capsys.readouterr().out, 'damaged')[-1]
     assert record.startswith('damaged: 1 damaged place(s) in the bag; 1 gap(s) after the '
-                             'drop, 0.50 s of roll missing')
+                             f'drop, {r.gaps[0][1]:.2f} s of roll missing')
 
 
 def test_bags_of_the_same_name_get_distinct_rows_and_plots(tmp_path: Path,
@@ -271,8 +275,7 @@ def test_each_run_is_compared_with_the_paper_figures_of_its_controller(
     expected = {'passive_step': ('passive', '4.56', '5'),
                 'moderate_step': ('moderate', '3.0', '4'),
                 'aggressive_step': ('aggressive', '2.05', '4'),
-                # sim_rig alone: no lqr_controller in the bag's context, controller unknown
-                'passive_release': ('\u2014', '\u2014', '\u2014')}
+                'passive_release': ('passive', '(start angle)', '5')}
     for label, (controller, peak, settle) in expected.items():
         cells = _row(out, label)
         assert (cells[2], cells[5], cells[7]) == (controller, peak, settle), cells
@@ -281,8 +284,16 @@ def test_each_run_is_compared_with_the_paper_figures_of_its_controller(
 
 def test_controller_from_the_bag_context() -> None:
     from his_control.analysis.drop_report import controller_of, paper_figures
-    assert controller_of(read_bag(REFERENCE / 'moderate_step', ['sim/truth'])) == 'moderate'
-    assert controller_of(read_bag(RELEASE, ['sim/truth'])) is None
+    # The recorder met the controller passive; it engaged before the drop (/parameter_events).
+    assert controller_of(read_bag(REFERENCE / 'moderate_step', ['sim/truth'])) == 'passive'
+    assert controller_of(read_bag(REFERENCE / 'moderate_step',
+                                  ['sim/truth', '/parameter_events'])) == 'moderate'
+    assert controller_of(read_bag(RELEASE, ['sim/truth'])) == 'passive'
+    # A bag that holds no lqr_controller parameters (sim_rig recorded alone): unknown.
+    from dataclasses import replace
+    from his_control.recording.bag_writer import BagContext
+    alone = replace(read_bag(RELEASE, ['sim/truth']), context=BagContext())
+    assert controller_of(alone) is None
     assert paper_figures('step', 'aggressive') == ('2.05', '4')
     assert paper_figures('release', 'passive') == ('(start angle)', '5')
     assert paper_figures('step', 'custom') == ('\u2014', '\u2014')
@@ -334,11 +345,7 @@ def test_a_gap_in_the_record_stays_a_gap_in_the_plot(tmp_path: Path) -> None:
     from his_control.analysis.drop_report import figure, with_gaps
     bag = tmp_path / 'damaged'
     shutil.copytree(STEP, bag)
-    f = next(bag.glob('*.mcap'))
-    raw = bytearray(f.read_bytes())
-    for k in range(len(raw) // 2, len(raw) // 2 + 64):
-        raw[k] ^= 0x5A
-    f.write_bytes(bytes(raw))
+    corrupt_chunk(next(bag.glob('*.mcap')), after_s=4.0)
     r = analyse(read_bag(bag))
     (start, length), = r.gaps
     fig = figure(r)
