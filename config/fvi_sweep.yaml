@@ -62,8 +62,9 @@ fvi_sweep:
       probe_amplitude_nm: 1.0    # probe moment (amplitude / multisine peak): small, the rig
                                  # is unknown; a probe roll beyond roll_limit_deg aborts
       probe_periods: 2           # whole periods each probe line is measured over
-      probe_rounds: 3            # a probe too weak to fit runs again at up to 10x the moment
-                                 # (its largest line at target_roll_deg), this often at most
+      probe_rounds: 3            # rounds at most: a probe too weak to fit runs again at up
+                                 # to 10x the moment (its largest line at target_roll_deg),
+                                 # one that settled < 3/4 of what its fit asks, settled so
       target_roll_deg: 1.0       # each line (stepped) / the multisine's peak sized for this
       limit_margin: 0.5          # the roll predicted with |G| + 2 u(G) of the probe's fit
                                  # stays within (1 - margin) roll_limit_deg
@@ -72,7 +73,8 @@ fvi_sweep:
                                  # moment is raised (within the limits), then the window
       max_measure_s: 20.0        # lengthened up to this long
       settle_time_constants: 8.0 # settle >= this many 1/(zeta w_n) of the probe fit's least
-                                 # damped pole (0: settle_min_s alone)
+                                 # damped pole, zeta taken 2 u low, at most halved (0:
+                                 # settle_min_s alone)
     # After the first pass: lines around the resonance until it is known (off by default).
     refine:
       enabled: false             # true: extra passes of lines where the fit is least sure

@@ -262,11 +262,10 @@ def test_node_ranges_refines_and_publishes_the_plan_as_it_grows(
     # last one's segments first, one plan_start_ns) and at the end the resonance with its
     # standard uncertainties; the node's plan is the session's, every segment that ran.
     from his_control.core.fvi import PROBE, REFINE, plan_from_json
-    # Short segments (33 s of rig time in all): the settle is 4 time constants of the
-    # probe's fit (1.7 s), the windows 3 periods.
+    # Short segments (about 40 s of rig time in all): 2 s settle (4 time constants of the
+    # probe's fit ask less), windows of 3 periods.
     rig, fvi, probe = start(ros_context, executor, tmp_path, lockstep=lockstep,
-                            input_source='joint_state', settle_min_s=1.0, measure_min_s=0.5,
-                            ramp_max_s=0.3, **{
+                            input_source='joint_state', measure_min_s=0.5, ramp_max_s=0.3, **{
                                 'fit.weighting': 'relative', 'ranging.enabled': True,
                                 'ranging.probe_count': 3, 'ranging.max_amplitude_nm': 10.0,
                                 'ranging.settle_time_constants': 4.0,
@@ -281,7 +280,8 @@ def test_node_ranges_refines_and_publishes_the_plan_as_it_grows(
     session = fvi.session
     assert session.state == 'done', session.reason
     kinds = [seg.kind for seg in session.plan.segments]
-    assert kinds == [PROBE] * 3 + ['sine'] * 3 + [REFINE] * 2
+    rounds = session.planner.probe_round          # 2 if the probe had not settled
+    assert kinds == [PROBE] * 3 * rounds + ['sine'] * 3 + [REFINE] * 2
     assert spin_until(executor, lambda: any(
         probe.values(s)['state'] == 'done' and probe.values(s)['resonance_hz']
         for s in probe.progress), 5.0)
@@ -290,7 +290,8 @@ def test_node_ranges_refines_and_publishes_the_plan_as_it_grows(
     texts = [v['plan'] for v in values if v['plan_start_ns']]
     assert len({v['plan_start_ns'] for v in values if v['plan_start_ns']}) == 1
     plans = [plan_from_json(t) for i, t in enumerate(texts) if i == 0 or t != texts[i - 1]]
-    assert [len(p.segments) for p in plans] == [3, 6, 8]
+    assert [len(p.segments) for p in plans] == [3 * r for r in range(1, rounds + 1)] + \
+        [3 * rounds + 3, 3 * rounds + 5]
     for a, b in zip(plans, plans[1:]):
         assert b.segments[:len(a.segments)] == a.segments
     assert plans[-1] == session.plan
@@ -304,11 +305,11 @@ def test_node_ranges_refines_and_publishes_the_plan_as_it_grows(
     assert res.resonance.wn_rad_s == pytest.approx(wn, rel=0.02)
     text = res.files['report'].read_text()
     assert 'Amplitude ranging:' in text and 'Resonance NOT known within' in text
-    assert text.count('| no: probe |') == 3
+    assert text.count('| no: probe |') == 3 * rounds
     # The moments stayed within ranging.max_amplitude_nm, the probe's at 1 N*m.
     u = np.array([v for _, v in probe.moment])
     assert np.max(np.abs(u)) <= 10.0 + 1e-9
-    assert all(seg.amplitudes_nm == (1.0,) for seg in session.plan.segments[:3])
+    assert all(seg.amplitudes_nm == (1.0,) for seg in session.plan.segments[:3 * rounds])
 
 
 def test_roll_limit_aborts_and_the_moment_ramps_to_zero(ros_context: Any, executor: Any,

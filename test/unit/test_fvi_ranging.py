@@ -241,7 +241,9 @@ def staged() -> FviSession:
 def test_the_plan_holds_every_segment_that_ran(staged: FviSession) -> None:
     plan = staged.plan
     kinds = [seg.kind for seg in plan.segments]
-    assert kinds == [PROBE] + ['multisine'] + [REFINE] * 6
+    probes = kinds.count(PROBE)                           # a round, or two if unsettled
+    assert probes in (1, 2) and staged.planner.probe_round == probes
+    assert kinds == [PROBE] * probes + ['multisine'] + [REFINE] * 6
     assert [seg.index for seg in plan.segments] == list(range(len(kinds)))
     for a, b in zip(plan.segments, plan.segments[1:]):
         assert b.start_ns >= a.end_ns                     # one time line, no overlap
@@ -249,7 +251,7 @@ def test_the_plan_holds_every_segment_that_ran(staged: FviSession) -> None:
     # Each plan the session held was a new object (so the node encodes it again) and the
     # beginning of the next: a segment, once planned, never changes.
     plans = staged.plans  # type: ignore[attr-defined]
-    assert len(plans) == 4                                 # probe, sweep, 2 passes
+    assert len(plans) == probes + 3                        # probe(s), sweep, 2 passes
     for a, b in zip(plans, plans[1:]):
         assert b.segments[:len(a.segments)] == a.segments
     assert plans[-1] is plan
@@ -309,3 +311,21 @@ def test_segment_kinds_are_checked_in_json() -> None:
     text = plan_to_json(type(stepped_plan(FviParams()))('stepped', (seg,), 200.0))
     with pytest.raises(ConfigError, match="kind 'chirp' is none of"):
         plan_from_json(text)
+
+
+def test_an_unsettled_probe_runs_again_settled_as_its_fit_asks() -> None:
+    # A lightly damped rig (1.5 Hz, zeta 0.01: a time constant of 10.6 s): the first probe
+    # settles settle_min_s (8 s), its fit asks far more; the next round settles that, and the
+    # sweep settles at least 6 of the rig's true time constants.
+    from his_control.sim.fvi_unknown import identify
+    out = identify(plant('light'), {'excitation': 'multisine', 'ranging.enabled': True})
+    segs = out.session.plan.segments
+    settle = [(s.window_start_ns - s.start_ns - s.ramp_ns) / NS for s in segs]
+    probes = [i for i, s in enumerate(segs) if s.kind == PROBE]
+    assert len(probes) >= 2 and settle[probes[0]] == pytest.approx(8.0)
+    assert settle[probes[1]] > 3 * 8.0
+    (sweep,) = [i for i, s in enumerate(segs) if s.kind == 'multisine']
+    assert settle[sweep] >= 6 / (0.01 * 2 * math.pi * 1.5)
+    notes = [e.message for e in out.session.drain_events() if e.kind == 'probe']
+    assert notes and 'the probe settled 8.0 s' in notes[0] and 'probing again' in notes[0]
+    assert out.frf_error < 0.02

@@ -285,8 +285,9 @@ def test_report_says_how_far_the_fit_is_trusted(staged: tuple[FviSession, FviPar
     text = res.files['report'].read_text()
     probes = [p for p in session.points if p.kind == PROBE]
     fitted = [p for p in session.points if p.kind != PROBE]
-    assert len(probes) == 5 and len(fitted) == 20 + 4
-    assert f'{len(session.points)} point(s) (5 of the probe, not fitted)' in text
+    # One probe round or two (a round that did not settle as its fit asks runs again).
+    assert len(probes) in (5, 10) and len(fitted) == 20 + 4
+    assert f'{len(session.points)} point(s) ({len(probes)} of the probe, not fitted)' in text
     # The stages: what ranging chose, the refinement pass, and that it did not get there.
     assert 'Amplitude ranging: the probe (5 point(s)) gives the roll noise' in text
     assert 'Refinement pass 1:' in text and 'Resonance NOT known within' in text
@@ -301,7 +302,7 @@ def test_report_says_how_far_the_fit_is_trusted(staged: tuple[FviSession, FviPar
     rows = [line for line in text.splitlines() if line.startswith('| ') and
             line.endswith(('| yes |', '| no: probe |'))]
     assert len(rows) == len(session.points)
-    assert sum(row.endswith('| no: probe |') for row in rows) == 5
+    assert sum(row.endswith('| no: probe |') for row in rows) == len(probes)
     for p, row in zip(session.points, rows):
         assert f'| {p.coherence:.4f} |' in row and f'| {p.snr_db:.1f} |' in row
     # model.yaml: the fit of the fitted points only, the resonance with its uncertainties.
@@ -332,4 +333,4 @@ def test_a_sweep_aborted_in_its_probe_fits_nothing(staged: tuple[FviSession, Fvi
     probes = [p for p in session.points if p.kind == 'probe']
     res = write_results(tmp_path / 'probe_only', probes, params)
     assert res.model is None and "no points but the probe's" in res.refused
-    assert res.files['report'].read_text().count('| no: probe |') == 5
+    assert res.files['report'].read_text().count('| no: probe |') == len(probes)

@@ -206,6 +206,17 @@ def scaled(seg: Segment, factor: float) -> Segment:
     return dataclasses.replace(seg, amplitudes_nm=tuple(a * factor for a in seg.amplitudes_nm))
 
 
+def resettled(params: FviParams, seg: Segment, settle_min_s: float) -> Segment:
+    """``seg`` settled at least ``settle_min_s`` (a sine also ``settle_periods``) after its
+    ramp in; the window as long, the ramp out after it."""
+    settle = settle_min_s if len(seg.lines_hz) > 1 else \
+        max(params.settle_periods / seg.base_hz, settle_min_s)
+    w0 = seg.start_ns + seg.ramp_ns + s_to_ns(settle)
+    w1 = w0 + seg.window_end_ns - seg.window_start_ns
+    return dataclasses.replace(seg, window_start_ns=w0, window_end_ns=w1,
+                               end_ns=w1 + seg.end_ns - seg.window_end_ns)
+
+
 def extended(plan: ExcitationPlan, segments: tuple[Segment, ...]) -> ExcitationPlan:
     """A new plan: ``plan``'s segments, then ``segments`` (already placed and numbered)."""
     return ExcitationPlan(plan.kind, plan.segments + segments, plan.sample_rate_hz)

@@ -37,7 +37,8 @@ class RangingParams(Params):
     probe_rounds: int = param(3, 'probe rounds at most: a probe too weak to fit (too few '
                               'lines above the noise) is run again at up to 10 times its '
                               'moment, for target_roll_deg on its largest line, within '
-                              'max_amplitude_nm', lo=1, hi=20)
+                              'max_amplitude_nm; one that settled less than 3/4 of what its '
+                              'own fit asks is run again settled so', lo=1, hi=20)
     target_roll_deg: float = param(1.0, 'roll amplitude each line (stepped), or the peak roll '
                                    '(multisine), is sized for', lo=0.0, lo_open=True, hi=90.0)
     limit_margin: float = param(0.5, "the roll predicted with the probe fit's upper bound "
@@ -53,8 +54,9 @@ class RangingParams(Params):
                                  '(s)', lo=0.0, hi=1e5)
     settle_time_constants: float = param(8.0, 'settle at least this many time constants '
                                          '1 / (zeta w_n) of the least damped pole the probe '
-                                         'found (e^-8: 3e-4 of the transient left); 0: '
-                                         'settle_min_s alone', lo=0.0, hi=1000.0)
+                                         'found, its damping taken 2 u low (at most halved; '
+                                         'e^-8: 3e-4 of the transient left); 0: settle_min_s '
+                                         'alone', lo=0.0, hi=1000.0)
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,8 @@ the limits win over the SNR, the SNR over the target. A line still short of the 
 largest moment has its window lengthened (more whole periods, up to ``max_measure_s``).
 The multisine keeps equal line amplitudes and its phases: its peak roll, the sum of the
 lines through the model, is what is sized, and the SNR of its weakest line. Every segment
-planned from the model settles at least ``settle_time_constants / (zeta w_n)``.
+planned from the model settles at least ``settle_time_constants / (zeta w_n)``, the damping
+taken 2 standard uncertainties low (at most halved): :meth:`PlantEstimate.decay_s_inv`.
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ from his_control.core.fvi.excitation import (Segment, line_periods, quantised_li
 from his_control.core.fvi.params import FviParams, RangingParams
 from his_control.core.fvi.phasors import FrfPoint
 from his_control.core.fvi.quality import fit_frf, noise_per_sample, passing
-from his_control.core.fvi.resonance import response_std
+from his_control.core.fvi.resonance import resonance, response_std
 from his_control.core.tf_fit import FitResult
 
 FloatArray = NDArray[np.float64]
@@ -67,9 +68,16 @@ class PlantEstimate:
         return out
 
     def decay_s_inv(self) -> float:
-        """The slowest decay rate of the fit's poles, ``min -Re p`` (1/s; NaN if unstable)."""
+        """The slowest decay rate the fit allows (1/s; NaN if unstable): ``min -Re p`` of its
+        poles, the resonance's taken cautiously, ``w_n max(zeta - 2 u(zeta), zeta / 2)``: a
+        probe of a few lines off a sharp resonance knows its damping poorly, and a settle
+        too short leaves a transient the points' uncertainties do not show."""
         poles = self.fit.tf.poles()
-        rate = float(np.min(-np.real(poles))) if len(poles) else math.inf
+        rates = [float(x) for x in -np.real(poles)]
+        res = resonance(self.fit)
+        if res is not None and math.isfinite(res.zeta_std):
+            rates.append(res.wn_rad_s * max(res.zeta - COVERAGE * res.zeta_std, 0.5 * res.zeta))
+        rate = min(rates) if rates else math.inf
         return rate if rate > 0.0 else math.nan
 
 

@@ -18,8 +18,8 @@ import numpy as np
 
 from his_control.core.errors import ModelError
 from his_control.core.fvi.excitation import (PROBE, REFINE, ExcitationPlan, Segment,
-                                             build_plan, probe_plan, scaled, shifted,
-                                             sine_segment, stepped_lines)
+                                             build_plan, probe_plan, resettled, scaled,
+                                             shifted, sine_segment, stepped_lines)
 from his_control.core.fvi.params import FviParams
 from his_control.core.fvi.phasors import FrfPoint
 from his_control.core.fvi.quality import fit_candidates, fit_frf, noise_per_sample, passing
@@ -30,6 +30,11 @@ from his_control.core.fvi.refine import (candidate_lines, describe, pick_lines,
                                          predicted_point_std, within_tolerance)
 from his_control.core.fvi.resonance import Resonance, resonance
 from his_control.core.units import NS
+
+
+#: A probe round is settled when it settled at least this fraction of what its own fit asks
+#: (with 8 time constants asked: e^-6 of the transient left).
+SETTLED = 0.75
 
 
 @dataclass(frozen=True)
@@ -112,6 +117,9 @@ class StagePlanner:
                              f'{self.probe_round} of ranging.probe_rounds='
                              f'{p.ranging.probe_rounds}, {amp:.3g} N*m); raise '
                              'ranging.probe_amplitude_nm or check the rig') from None
+        unsettled = self._settle_again(plan, est, start)
+        if unsettled is not None:
+            return unsettled
         self.estimate = est
         index = len(plan.segments)
         if self._template is not None:
@@ -149,6 +157,39 @@ class StagePlanner:
             self.summary.append(warn[0].upper() + warn[1:] + '.')
         self.stage = 'sweep'
         return segs, notes
+
+    def _settle_again(self, plan: ExcitationPlan, est: PlantEstimate,
+                      start: int) -> tuple[tuple[Segment, ...], list[StageNote]] | None:
+        """The last probe round again, settled as its own fit asks, when it settled less than
+        :data:`SETTLED` of that (and a round is left); else None.
+
+        A probe that did not settle (a lightly damped rig: 8 s where 1 / (zeta w_n) is 10 s)
+        measures the transient too, which makes the rig look more damped than it is, so the
+        settle it asks for is too short again: each round settles as the last asked, until
+        one settled as much as its own fit asks (a fixed point)."""
+        r = self.params.ranging
+        need = settle_floor(self.params, est)
+        last = plan.segments[self._round_first:]
+        used = min((s.window_start_ns - s.start_ns - s.ramp_ns) / NS for s in last)
+        if used >= SETTLED * need or self.probe_round >= r.probe_rounds:
+            return None
+        index = len(plan.segments)
+        segs: list[Segment] = []
+        cursor = start
+        for i, seg in enumerate(last):
+            seg = resettled(self.params, shifted(seg, index + i, cursor - seg.start_ns), need)
+            segs.append(seg)
+            cursor = seg.end_ns
+        self.probe_round += 1
+        self._round_first = index
+        self.stage = f'probe {self.probe_round}'
+        res = resonance(est.fit)
+        found = f' (zeta {res.zeta:.3g})' if res is not None else ''
+        msg = (f'ranging: the probe settled {used:.1f} s, its fit{found} asks {need:.1f} s '
+               f'({r.settle_time_constants:g} time constants): probing again, settled so '
+               f'(round {self.probe_round} of {r.probe_rounds})')
+        self.summary.append(msg[0].upper() + msg[1:] + '.')
+        return tuple(segs), [StageNote('probe', 'info', msg)]
 
     def _probe_again(self, plan: ExcitationPlan, probe: Sequence[FrfPoint], start: int,
                      why: str) -> tuple[tuple[Segment, ...], list[StageNote]] | None:
