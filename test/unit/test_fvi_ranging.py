@@ -213,7 +213,8 @@ def test_a_probe_too_weak_runs_again_larger_then_gives_up() -> None:
     assert 'round 3 of ranging.probe_rounds=3' in session.reason
     peaks = [seg.peak_nm() for seg in session.plan.segments]
     assert [seg.kind for seg in session.plan.segments] == [PROBE] * 3
-    assert peaks == pytest.approx([1.0, 10.0, 30.0], rel=1e-9)
+    assert peaks == pytest.approx([1.0, 10.0, 30.0], rel=1e-3)
+    assert max(seg.peak_bound_nm() for seg in session.plan.segments) <= 30.0 + 1e-9
     assert np.max(np.abs([s.disturbance_nm for s in samples])) <= 30.0 + 1e-9
     warnings = [e.message for e in session.drain_events() if e.kind == 'probe']
     assert len(warnings) == 2 and 'probing again at 10 N*m' in warnings[0]

@@ -100,6 +100,16 @@ class Segment:
                 zip(self.lines_hz, self.amplitudes_nm, self.phases_rad))
         return float(np.max(np.abs(u)))
 
+    def peak_bound_nm(self) -> float:
+        """An upper bound of |u| anywhere, not only on :meth:`peak_nm`'s grid (spacing ``h``):
+        a sum of sines up to ``f`` has ``|u''| <= (2 pi f)^2 max|u|`` (Bernstein), so the
+        peak exceeds the nearest grid value by at most ``(pi f h)^2 / 2`` of itself."""
+        if len(self.lines_hz) == 1:
+            return abs(self.amplitudes_nm[0])
+        n = max(64, 8 * self.samples // max(self.periods, 1))
+        x = math.pi * max(self.lines_hz) / (n * self.base_hz)
+        return self.peak_nm() / (1.0 - 0.5 * x * x)
+
 
 def fitted(seg: Segment) -> bool:
     """True when the points of ``seg`` enter the fit: every kind but the probe's (its lines

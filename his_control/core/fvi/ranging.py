@@ -239,7 +239,10 @@ def ranged_multisine(params: FviParams, est: PlantEstimate, template: Segment, i
     g = np.abs(resp)
     gu = est.upper(lines)
     ones = np.ones(lines.size)
-    unit_moment = _multisine_peak(template, ones, np.zeros(lines.size))
+    # The moment's peak bounded between the grid's samples too (Segment.peak_bound_nm).
+    n_grid = 8 * (template.samples // template.periods)
+    x = math.pi * float(np.max(lines)) / (n_grid * template.base_hz)
+    unit_moment = _multisine_peak(template, ones, np.zeros(lines.size)) / (1.0 - 0.5 * x * x)
     unit_roll = _multisine_peak(template, g, np.angle(resp))
     unit_upper = _multisine_peak(template, gu, np.angle(resp))
     n0 = template.samples // template.periods

@@ -207,7 +207,7 @@ class StagePlanner:
         largest = max(rolls.values(), default=0.0)
         k = 10.0 if largest <= 0.0 else min(10.0, math.radians(r.target_roll_deg) / largest)
         peak = max(s.peak_nm() for s in last)
-        k = min(k, r.max_amplitude_nm / peak)
+        k = min(k, r.max_amplitude_nm / max(s.peak_bound_nm() for s in last))
         if k < 1.5:
             return None
         index = len(plan.segments)
