@@ -191,6 +191,15 @@ def _stamp_ns(msg: Any, fallback: int) -> int:
     return t if t > 0 else fallback
 
 
+def _log_of_stamp(rows: list[tuple[int, Any]], t_ns: int) -> int:
+    """The log time of the first of ``rows`` (log time, message) stamped after ``t_ns``;
+    ``t_ns`` itself when there is none."""
+    for log_ns, msg in rows:
+        if _stamp_ns(msg, log_ns) > t_ns:
+            return log_ns
+    return t_ns
+
+
 def _decoded(bag: Bag, topic: str, notes: list[str]) -> list[tuple[int, Any]]:
     name = bag.topic_name(topic)
     if name is None:
@@ -365,7 +374,13 @@ def analyse(bag: Bag, window_s: float | None = None) -> DropResult:
     # A step starts from the rest level, a release returns to it (as his_experiment does).
     metrics = response_metrics(t_s, roll_deg, initial=level_deg if mode == 'step' else None,
                                final=level_deg if mode == 'release' else None)
-    at_drop, at_end = controller_of(bag, t0), controller_of(bag, t1)
+    # The parameter events are ordered by log time (the recorder's clock at receipt), the
+    # drop by the samples' stamps: the controller at the drop is the one in force when the
+    # first sample after the drop was logged.
+    rows = truth if source == 'sim/truth' else _decoded(
+        bag, 'roll/measured' if source == 'roll/measured' else 'lvdt/left/displacement', [])
+    at_drop = controller_of(bag, _log_of_stamp(rows, t0))
+    at_end = controller_of(bag, None if t1 is None else _log_of_stamp(rows, t1))
     result = DropResult(bag.path, mode, source, t0, t_s, roll_deg, metrics,
                         description=bag.context.description, damage=notes,
                         controller=at_end)

@@ -369,10 +369,11 @@ class SimRig:
         op.wait_rig_time('the rig and the estimate to settle after a reset', t_reset + NS)
         if before_drop is not None:
             before_drop()
+        rest_before_drop(op)
+        # An active step engages at the drop (as the paper's figures were measured: the
+        # controller active from the drop's sample on, its integral from zero).
         if mode == 'step' and ctrl_mode == 'active':
             op.set_params('lqr_controller', {'mode': 'active'})
-        # (After the controller engages: the recording has it active before the drop.)
-        rest_before_drop(op)
         op.rec.clear()
         msg = op.trigger(op.drop)
         op.wait('the drop instant in sim/truth', lambda: any(r[4] > 0.5 for r in op.rec.truth),
@@ -487,9 +488,9 @@ class HardwareRig:
         confirm(self.args, f'{stage}: the controller will be {ctrl_mode}; go on?')
         if before_drop is not None:
             before_drop()
+        rest_before_drop(op)
         if mode == 'step' and ctrl_mode == 'active':
             op.set_params('lqr_controller', {'mode': 'active'})
-        rest_before_drop(op)
         level = float(np.mean(recent(op.roll_rows, NS // 2)[:, 1]))
         threshold = math.radians(self.limits.drop_threshold_deg)
         t_asked = op.rig_time_ns()

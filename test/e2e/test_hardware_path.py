@@ -7,7 +7,7 @@ commands (it waits for each command frame), so a loaded machine slows the rig's 
 than making samples late; every figure is judged in rig time.
 
 The drop tests (step, passive, moderate, aggressive) give the same peaks and settling as the
-topic path (the main job's figures: 4.560, 4.003 and 2.602 deg; settling 5.00 s passive).
+topic path (its reference bags: 4.560, 4.007 and 2.489 deg; settling 5.00 s passive).
 Then the drive's faults, injected in the simulated drive mid-drop (``device_faults.drive``),
 each with what the motor did and when, in rig time: the time from the injection to the first
 of 20 rig samples in a row at exactly zero applied speed; then the recovery as an operator
@@ -46,8 +46,10 @@ from his_control.orchestration.harness import RigClock  # noqa: E402
 from his_control.core.units import NS, stamp_ns  # noqa: E402
 from his_control.recording.bag_reader import joint_field  # noqa: E402
 
-#: The topic path's drop-test peaks (deg), step drops in lock step (the main job's run).
-TOPIC_PATH_PEAK_DEG = {'passive': 4.560, 'moderate': 4.003, 'aggressive': 2.602}
+#: The topic path's drop-test peaks (deg), step drops in lock step, the same sequence (reset,
+#: 1 s, 1.5 s of rest, an active controller engaged, the drop) on the configured model: the
+#: reference bags the main job recorded (bags/README.md).
+TOPIC_PATH_PEAK_DEG = {'passive': 4.560, 'moderate': 4.007, 'aggressive': 2.489}
 #: The difference allowed between the two paths (deg): the LVDTs through a 16-bit ADC, the
 #: piston position from the drive's encoder, one more process in the loop.
 PEAK_TOLERANCE_DEG = 0.1
