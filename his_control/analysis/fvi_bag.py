@@ -2,7 +2,8 @@
 
 A bag recorded while ``fvi_sweep`` ran holds what the sweep used: its parameters (the bag's
 context and ``/parameter_events``), the plan it ran and the instant it started (the values
-``plan`` and ``plan_start_ns`` of ``fvi/progress``), the roll measurement and the moment (the
+``plan`` and ``plan_start_ns`` of ``fvi/progress``; with ranging and refinement the plan
+grows stage by stage, so the last one counts), the roll measurement and the moment (the
 topics its parameters name). From them :func:`sweep_from_bag` estimates every segment whose
 window the sweep measured with :func:`his_control.core.fvi.estimate_segment`, the function the
 node's session calls, on the same stamped samples; :func:`write_sweep` fits and writes the
@@ -116,10 +117,15 @@ def sweep_from_bag(bag: Bag) -> BagSweep:
     if not started:
         raise SweepBagError(f'{bag.path}: no {PROGRESS} message with the plan and its start '
                             '(the sweep never started, or a recording without fvi/progress)')
-    t_start, first = started[0]
+    # The plan grows stage by stage (ranging's probe, the sweep, refinements), each one the
+    # last's segments first, from one start: the last plan holds every segment that ran.
+    t_start = started[0][0]
+    last_plan = started[-1][1]
     try:
-        plan = plan_from_json(first['plan'])
-        plan_start = int(first['plan_start_ns'])
+        plan = plan_from_json(last_plan['plan'])
+        plan_start = int(last_plan['plan_start_ns'])
+        if any(int(v['plan_start_ns']) != plan_start for _, v in started):
+            raise ValueError('the plan\'s start instant changed during the sweep')
     except (ConfigError, ValueError) as exc:
         raise SweepBagError(f'{bag.path}: {PROGRESS}: {exc}') from None
     values = parameters_at(bag, NODE, t_start)
