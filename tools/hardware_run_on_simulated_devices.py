@@ -21,13 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import rclpy
-from rclpy.context import Context
-
-from his_control.domains import claim_domain
-from his_control.orchestration.graph import Graph
-from his_control.orchestration.harness import GraphProbe
-from his_control.orchestration.sim_operator import SimulatedOperator, start_devices
+from his_control.orchestration.sim_operator import simulated_rig
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,32 +41,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'{args.out} or {devices} exists: name a new run folder')
     devices.mkdir(parents=True)
     exe = Path(sys.executable).parent / 'his_experiment'
-    with claim_domain() as claim:
-        domain = claim.domain_id
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        operator = None
-        try:
-            with Graph(domain, devices / 'logs') as graph:
-                _, params = start_devices(graph, devices, args.speed)
-                probe = GraphProbe(ctx, graph, 'device_probe', param_nodes=())
-                try:
-                    probe.wait('sim_rig serving its devices', lambda: probe.value(
-                        'sim_rig: rig', 'devices') == 'can+iio', 60.0)
-                finally:
-                    probe.close()
-                operator = SimulatedOperator(ctx)
-                cmd = [str(exe), '--rig', 'hardware', '--sim-time', '--yes', '--params-file',
-                       str(params), '--domain', str(domain), '--out', str(args.out), *extra]
-                print('[hardware_run] ' + ' '.join(cmd), flush=True)
-                code = subprocess.run(cmd, env={**os.environ, 'HIS_CONTROL_DOMAIN_HELD':
-                                                str(domain)}).returncode
-        finally:
-            if operator is not None:
-                print(f'[hardware_run] the simulated operator did: '
-                      f'{", ".join(f"{r} ({s})" for r, s in operator.done)}', flush=True)
-                operator.close()
-            rclpy.try_shutdown(context=ctx)
+    with simulated_rig(devices, args.speed) as (domain, params, operator):
+        cmd = [str(exe), '--rig', 'hardware', '--sim-time', '--yes', '--params-file',
+               str(params), '--domain', str(domain), '--out', str(args.out), *extra]
+        print('[hardware_run] ' + ' '.join(cmd), flush=True)
+        code = subprocess.run(cmd, env={**os.environ,
+                                        'HIS_CONTROL_DOMAIN_HELD': str(domain)}).returncode
+        print(f'[hardware_run] the simulated operator did: '
+              f'{", ".join(f"{r} ({s})" for r, s in operator.done)}', flush=True)
     return code
 
 

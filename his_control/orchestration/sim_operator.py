@@ -15,8 +15,11 @@ carried out once.
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
+
+import rclpy
 
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
@@ -27,9 +30,11 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
+from his_control.domains import claim_domain
 from his_control.orchestration.description import (driver_params, free_tcp_port, lockstep_rig,
                                                    rig_devices, start_node)
 from his_control.orchestration.graph import Graph
+from his_control.orchestration.harness import GraphProbe
 from his_control.orchestration.rigs import OPERATOR_STATUS
 
 #: The release angle is held this long at most (the operator lets go earlier, when asked).
@@ -129,3 +134,32 @@ class SimulatedOperator:
         self.executor.remove_node(self.node)
         self.node.destroy_node()
         self.executor.shutdown()
+
+
+@contextmanager
+def simulated_rig(folder: Path, rtf: float) -> Iterator[tuple[int, Path, SimulatedOperator]]:
+    """The simulated devices (serving, in ``folder``) and the simulated operator, on a domain
+    claimed for them: (domain id, the drivers' parameter file, the operator). A job run
+    meanwhile joins that domain with ``--domain`` and ``HIS_CONTROL_DOMAIN_HELD`` set to it.
+    Everything is stopped at the end."""
+    with claim_domain() as claim:
+        domain = claim.domain_id
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        operator = None
+        try:
+            with Graph(domain, folder / 'device_logs') as graph:
+                _, params = start_devices(graph, folder, rtf)
+                probe = GraphProbe(ctx, graph, 'device_probe', param_nodes=())
+                try:
+                    probe.wait('sim_rig serving its devices', lambda: probe.value(
+                        'sim_rig: rig', 'devices') == 'can+iio', 60.0)
+                finally:
+                    probe.close()       # not spun while a job runs: not a node to be asked
+                operator = SimulatedOperator(ctx)
+                yield domain, params, operator
+                graph.check_alive()
+        finally:
+            if operator is not None:
+                operator.close()
+            rclpy.try_shutdown(context=ctx)

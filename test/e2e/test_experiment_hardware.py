@@ -16,9 +16,7 @@ import os
 import signal
 import subprocess
 import sys
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 import yaml
@@ -26,12 +24,7 @@ import yaml
 rclpy = pytest.importorskip('rclpy')
 pytest.importorskip('canopen')
 
-from rclpy.context import Context  # noqa: E402
-
-from his_control.domains import claim_domain  # noqa: E402
-from his_control.orchestration.graph import Graph  # noqa: E402
-from his_control.orchestration.harness import GraphProbe  # noqa: E402
-from his_control.orchestration.sim_operator import SimulatedOperator, start_devices  # noqa: E402
+from his_control.orchestration.sim_operator import simulated_rig  # noqa: E402
 from his_control.recording.bag_reader import read_bag  # noqa: E402
 
 RTF = 4.0
@@ -49,33 +42,6 @@ def _same_report(a: Path, b: Path) -> None:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
 
 
-@contextmanager
-def simulated_rig(tmp_path: Path) -> Iterator[tuple[int, Path, SimulatedOperator]]:
-    """The simulated devices and operator on a claimed domain: (domain, the drivers'
-    parameter file, the operator); everything stopped at the end."""
-    with claim_domain() as claim:
-        domain = claim.domain_id
-        ctx = Context()
-        rclpy.init(context=ctx, domain_id=domain)
-        operator = None
-        try:
-            with Graph(domain, tmp_path / 'device_logs') as graph:
-                _, params = start_devices(graph, tmp_path, RTF)
-                probe = GraphProbe(ctx, graph, 'device_probe', param_nodes=())
-                try:
-                    probe.wait('sim_rig serving its devices', lambda: probe.value(
-                        'sim_rig: rig', 'devices') == 'can+iio', 60.0)
-                finally:
-                    probe.close()       # not spun while the job runs: not a node to ask
-                operator = SimulatedOperator(ctx)
-                yield domain, params, operator
-                graph.check_alive()
-        finally:
-            if operator is not None:
-                operator.close()
-            rclpy.try_shutdown(context=ctx)
-
-
 def _job(domain: int, params: Path, *args: str) -> list[str]:
     return [str(EXE), '--rig', 'hardware', '--sim-time', '--yes', '--params-file', str(params),
             '--domain', str(domain), *args]
@@ -87,7 +53,7 @@ def _env(domain: int) -> dict[str, str]:
 
 def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
     out = tmp_path / 'run'
-    with simulated_rig(tmp_path) as (domain, params, operator):
+    with simulated_rig(tmp_path, RTF) as (domain, params, operator):
         job = subprocess.run(_job(domain, params, '--stages', 'drops', '--modes', 'step,release',
                                   '--runs', 'passive,aggressive', '--duration', '6', '--out',
                                   str(out)), env=_env(domain), capture_output=True, text=True,
@@ -139,7 +105,7 @@ def test_ctrl_c_mid_drop_stops_the_motor_before_the_job_exits(tmp_path: Path) ->
     drop: the job makes the controller passive and waits for the motor to stand still, then
     exits 130; the stage is marked failed, its bag closed."""
     out = tmp_path / 'run'
-    with simulated_rig(tmp_path) as (domain, params, _operator):
+    with simulated_rig(tmp_path, RTF) as (domain, params, _operator):
         job = subprocess.Popen(_job(domain, params, '--stages', 'drops', '--modes', 'step',
                                     '--runs', 'aggressive', '--duration', '30', '--out',
                                     str(out)), env=_env(domain), stdout=subprocess.PIPE,
