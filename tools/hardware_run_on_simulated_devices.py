@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -45,8 +46,14 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [str(exe), '--rig', 'hardware', '--sim-time', '--yes', '--params-file',
                str(params), '--domain', str(domain), '--out', str(args.out), *extra]
         print('[hardware_run] ' + ' '.join(cmd), flush=True)
-        code = subprocess.run(cmd, env={**os.environ,
-                                        'HIS_CONTROL_DOMAIN_HELD': str(domain)}).returncode
+        job = subprocess.Popen(cmd, env={**os.environ, 'HIS_CONTROL_DOMAIN_HELD': str(domain)})
+        try:
+            code = job.wait()
+        except KeyboardInterrupt:
+            # Ctrl-C: the job makes the rig safe and stops its nodes; wait for it (a kill
+            # would leave its nodes running).
+            job.send_signal(signal.SIGINT)
+            code = job.wait()
         print(f'[hardware_run] the simulated operator did: '
               f'{", ".join(f"{r} ({s})" for r, s in operator.done)}', flush=True)
     return code
