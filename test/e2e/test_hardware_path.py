@@ -51,8 +51,11 @@ from his_control.recording.bag_reader import joint_field  # noqa: E402
 #: reference bags the main job recorded (bags/README.md).
 TOPIC_PATH_PEAK_DEG = {'passive': 4.560, 'moderate': 4.007, 'aggressive': 2.489}
 #: The difference allowed between the two paths (deg): the LVDTs through a 16-bit ADC, the
-#: piston position from the drive's encoder, one more process in the loop.
-PEAK_TOLERANCE_DEG = 0.1
+#: piston position from the drive's encoder, one more process in the loop. The aggressive
+#: run saturates the motor (314 rad/s) and its peak moves with the state the controller
+#: engages in: the topic path itself gave 2.476 to 2.696 deg over the runs of stop 24, so the
+#: two paths are compared within that spread there.
+PEAK_TOLERANCE_DEG = {'passive': 0.05, 'moderate': 0.1, 'aggressive': 0.25}
 #: The rig's pace at most (sim seconds per wall second), in lock step.
 RTF = 4.0
 SINGLE = {'executor': 'single'}
@@ -136,7 +139,8 @@ def test_drop_tests_through_the_hardware_path(hardware_graph: tuple[Operator, An
     passive = results['passive'].metrics
     assert passive.settling_time_s is not None and abs(passive.settling_time_s - 5.0) < 0.2
     for label, r in results.items():
-        assert abs(r.metrics.peak - TOPIC_PATH_PEAK_DEG[label]) < PEAK_TOLERANCE_DEG, label
+        assert abs(r.metrics.peak - TOPIC_PATH_PEAK_DEG[label]) < PEAK_TOLERANCE_DEG[label], \
+            label
     for label in ('moderate', 'aggressive'):
         active = results[label]
         assert active.metrics.settling_time_s is not None
