@@ -107,6 +107,9 @@ class Operator(GraphProbe):
         self.fvi_abort = self.node.create_client(Trigger, 'fvi_sweep/abort')
         self._diag_pub = self.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.request = ('none', '', '')       # (request, what to do, stage)
+        #: A fault that ends the job ('' when none), checked in every wait (the hardware
+        #: rig's drive: :func:`drive_fault`).
+        self.guard: Callable[[], str] | None = None
 
     def _on_truth(self, msg: JointState) -> None:
         try:
@@ -215,6 +218,9 @@ class Operator(GraphProbe):
             if time.monotonic() - last[0] >= 1.0:
                 last[0] = time.monotonic()
                 self.publish_request()
+            fault = self.guard() if self.guard is not None else ''
+            if fault:
+                raise StageError(f'{fault} (while waiting for {what})')
             return predicate()
         super().wait(what, check, timeout_s, progress)
 
@@ -434,6 +440,8 @@ class HardwareRig:
                         raise StageError(f'{node} refused to {transition}: see its log')
                 op.wait(f'{node} active', partial(_active, op, status), 30.0)
 
+        op.guard = partial(drive_fault, op)
+
     def fvi_params(self) -> dict[str, object]:
         """The sweep's measured moment: the roll actuator's load cell."""
         return {'input_topic': 'disturbance/measured', 'input_joint': 'roll_actuator'}
@@ -527,6 +535,19 @@ def rest_before_drop(op: Operator) -> None:
     op.wait_rig_time(f'{REST_S:g} s at rest before the drop', op.rig_time_ns() + int(REST_S * NS))
 
 
+def drive_fault(op: Operator) -> str:
+    """Why the hardware rig must stop now ('' when it need not): the drive in fault, or
+    ``motor_drive`` reporting an ERROR (it has stopped the motor itself)."""
+    d = op.latest(DRIVE_STATUS)
+    if d is None:
+        return ''
+    if d.values.get('fault', 'none') != 'none':
+        return f'motor_drive: fault {d.values.get("fault")}'
+    if d.level == 2:
+        return f'motor_drive: {d.message}'
+    return ''
+
+
 def _heard(op: Operator, status: str) -> bool:
     return op.latest(status) is not None
 
@@ -539,6 +560,7 @@ def _stop_moving(op: Operator, wait_motor: bool) -> list[str]:
     """Abort a running sweep (the moment ramps to zero) and make the controller passive;
     with ``wait_motor``, until the motor stands still. What was done, line by line."""
     done = []
+    op.guard = None         # a fault that stopped the job must not stop its safe stop
     if op.fvi.get('state') in ('waiting', 'running'):
         try:
             if op.fvi_abort.service_is_ready():

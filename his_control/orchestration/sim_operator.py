@@ -75,6 +75,7 @@ class SimulatedOperator:
         self.answers: list[str] = []
         self._seen: set[tuple[str, str]] = set()
         self._todo: list[tuple[str, str]] = []
+        self._settings: list[dict[str, object]] = []
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -116,9 +117,16 @@ class SimulatedOperator:
         elif request == 'release':
             self._call('let_go')
 
+    def set_rig(self, values: dict[str, object]) -> None:
+        """Set parameters of ``sim_rig`` from the operator's thread (e.g. a device fault
+        injected: ``{'device_faults.drive': 'fault'}``)."""
+        self._settings.append(dict(values))
+
     def _run(self) -> None:
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.05)
+            while self._settings and not self._stop.is_set():
+                self._set(self._settings.pop(0))
             while self._todo and not self._stop.is_set():
                 request, stage = self._todo.pop(0)
                 if not all(c.service_is_ready() for c in self.services.values()):

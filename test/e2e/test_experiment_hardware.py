@@ -130,3 +130,36 @@ def test_ctrl_c_mid_drop_stops_the_motor_before_the_job_exits(tmp_path: Path) ->
     stage = yaml.safe_load((out / 'run.yaml').read_text())['stages'][0]
     assert stage['status'].startswith('failed'), stage
     assert read_bag(out / stage['bag']).ok
+
+
+def test_a_drive_fault_mid_drop_ends_the_job_with_the_rig_made_safe(tmp_path: Path) -> None:
+    """The simulated drive faults (EMCY) while the aggressive controller drives the motor:
+    motor_drive stops the motor and says so; the job stops the stage, makes the controller
+    passive, waits for the motor to stand still and exits 1 with the reason."""
+    out = tmp_path / 'run'
+    with simulated_rig(tmp_path, RTF) as (domain, params, operator):
+        job = subprocess.Popen(_job(domain, params, '--stages', 'drops', '--modes', 'step',
+                                    '--runs', 'aggressive', '--duration', '30', '--out',
+                                    str(out)), env=_env(domain), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+        lines = []
+        try:
+            assert job.stdout is not None
+            for line in job.stdout:
+                lines.append(line)
+                if 'drop seen at' in line:
+                    operator.set_rig({'device_faults.drive': 'fault'})
+                    break
+            rest, _ = job.communicate(timeout=300)
+        finally:
+            if job.poll() is None:
+                job.kill()
+                job.wait()
+        operator.set_rig({'device_faults.drive': 'none'})
+        text = ''.join(lines) + rest
+    assert job.returncode == 1, text[-3000:]
+    assert 'FAILED: motor_drive: fault' in text, text[-3000:]
+    assert 'controller passive: speed command 0' in text and 'motor stopped' in text, text
+    stage = yaml.safe_load((out / 'run.yaml').read_text())['stages'][0]
+    assert stage['status'].startswith('failed: motor_drive: fault'), stage
+    assert read_bag(out / stage['bag']).ok
