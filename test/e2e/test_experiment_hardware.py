@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Callable
 
 import pytest
 import yaml
@@ -100,32 +101,41 @@ def test_main_job_on_the_hardware_rig(tmp_path: Path) -> None:
     _same_report(out, tmp_path / 'again')
 
 
+def _aggressive_drop_then(domain: int, params: Path, out: Path,
+                          act: Callable[[subprocess.Popen[str]], None]) -> tuple[int, str]:
+    """The hardware job on one aggressive step drop; ``act(job)`` as soon as it has seen the
+    drop (the controller driving the motor); the job's exit code and output."""
+    job = subprocess.Popen(_job(domain, params, '--stages', 'drops', '--modes', 'step', '--runs',
+                                'aggressive', '--duration', '30', '--out', str(out)),
+                           env=_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True)
+    lines = []
+    try:
+        assert job.stdout is not None
+        for line in job.stdout:
+            lines.append(line)
+            if 'drop seen at' in line:
+                act(job)
+                break
+        rest, _ = job.communicate(timeout=300)
+    finally:
+        if job.poll() is None:
+            job.kill()
+            job.wait()
+    text = ''.join(lines) + rest
+    assert any('drop seen at' in line for line in lines), text[-3000:]
+    return job.returncode, text
+
+
 def test_ctrl_c_mid_drop_stops_the_motor_before_the_job_exits(tmp_path: Path) -> None:
     """SIGINT (a terminal's Ctrl-C) while the aggressive controller drives the motor after a
     drop: the job makes the controller passive and waits for the motor to stand still, then
     exits 130; the stage is marked failed, its bag closed."""
     out = tmp_path / 'run'
     with simulated_rig(tmp_path, RTF) as (domain, params, _operator):
-        job = subprocess.Popen(_job(domain, params, '--stages', 'drops', '--modes', 'step',
-                                    '--runs', 'aggressive', '--duration', '30', '--out',
-                                    str(out)), env=_env(domain), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
-        lines = []
-        try:
-            assert job.stdout is not None
-            for line in job.stdout:
-                lines.append(line)
-                if 'drop seen at' in line:
-                    job.send_signal(signal.SIGINT)
-                    break
-            rest, _ = job.communicate(timeout=300)
-        finally:
-            if job.poll() is None:
-                job.kill()
-                job.wait()
-        text = ''.join(lines) + rest
-    assert any('drop seen at' in line for line in lines), text[-3000:]
-    assert job.returncode == 130, text[-3000:]
+        code, text = _aggressive_drop_then(domain, params, out,
+                                           lambda job: job.send_signal(signal.SIGINT))
+    assert code == 130, text[-3000:]
     assert 'controller passive: speed command 0' in text and 'motor stopped' in text, text
     stage = yaml.safe_load((out / 'run.yaml').read_text())['stages'][0]
     assert stage['status'].startswith('failed'), stage
@@ -138,26 +148,10 @@ def test_a_drive_fault_mid_drop_ends_the_job_with_the_rig_made_safe(tmp_path: Pa
     passive, waits for the motor to stand still and exits 1 with the reason."""
     out = tmp_path / 'run'
     with simulated_rig(tmp_path, RTF) as (domain, params, operator):
-        job = subprocess.Popen(_job(domain, params, '--stages', 'drops', '--modes', 'step',
-                                    '--runs', 'aggressive', '--duration', '30', '--out',
-                                    str(out)), env=_env(domain), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
-        lines = []
-        try:
-            assert job.stdout is not None
-            for line in job.stdout:
-                lines.append(line)
-                if 'drop seen at' in line:
-                    operator.set_rig({'device_faults.drive': 'fault'})
-                    break
-            rest, _ = job.communicate(timeout=300)
-        finally:
-            if job.poll() is None:
-                job.kill()
-                job.wait()
+        code, text = _aggressive_drop_then(
+            domain, params, out, lambda _job: operator.set_rig({'device_faults.drive': 'fault'}))
         operator.set_rig({'device_faults.drive': 'none'})
-        text = ''.join(lines) + rest
-    assert job.returncode == 1, text[-3000:]
+    assert code == 1, text[-3000:]
     assert 'FAILED: motor_drive: fault' in text, text[-3000:]
     assert 'controller passive: speed command 0' in text and 'motor stopped' in text, text
     stage = yaml.safe_load((out / 'run.yaml').read_text())['stages'][0]
