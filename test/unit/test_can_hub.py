@@ -201,7 +201,9 @@ def test_canopen_drive_and_simulated_drive_over_the_hub(hub: CanHub) -> None:
         drive.set_velocity(12.0, time.monotonic_ns())
         assert sim.wait_until(lambda s: abs(s.commanded_speed_rad_s() - 12.0) < 1e-2, WAIT_S)
         sim.set_feedback(1.5, 11.0)
-        fb = poll_until(drive, lambda fb: abs(fb.velocity_rad_s - 11.0) < 1e-2)
+        # Velocity (TPDO1) and position (TPDO2) come in separate frames: wait for both.
+        fb = poll_until(drive, lambda fb: abs(fb.velocity_rad_s - 11.0) < 1e-2 and
+                        abs(fb.position_rad - 1.5) < 1e-2)
         assert fb.enabled and fb.position_rad == pytest.approx(1.5, abs=1e-2)
         # The bus goes down under both: the drive reports the heartbeat lost.
         hub.stop()
