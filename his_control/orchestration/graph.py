@@ -4,6 +4,11 @@ There is no ``ros2 launch`` from PyPI; this is the small piece of it the project
 node is its own process (the console script of the same name), with its parameter file, extra
 ``--ros-args``, one ``ROS_DOMAIN_ID`` for the whole graph, and logs to files. Stopping sends
 SIGINT (the nodes' clean shutdown), then SIGTERM, then SIGKILL after timeouts.
+
+A graph can stand for one host of several: ``prefix`` runs every process under a command
+that execs it, e.g. ``['ip', 'netns', 'exec', 'rig_pc']`` (a network namespace; the pid
+and process group stay the node's, so stopping reaches it), and ``env`` carries the host's
+discovery settings (``doc/two_pcs.md``).
 """
 from __future__ import annotations
 
@@ -60,8 +65,12 @@ class Graph:
     """A set of node processes sharing one domain; a context manager that stops them all."""
 
     def __init__(self, domain_id: int, log_dir: str | os.PathLike[str],
-                 env: Mapping[str, str] | None = None) -> None:
+                 env: Mapping[str, str] | None = None, prefix: Sequence[str] = ()) -> None:
+        """``env``: the processes' environment (default this one's); ``prefix``: a command
+        every process is started under, which must ``exec`` it (``nice``, ``ip netns exec``):
+        stopping signals the process group of the pid started."""
         self.domain_id = domain_id
+        self.prefix = list(prefix)
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = dict(os.environ if env is None else env)
@@ -91,11 +100,17 @@ class Graph:
             cmd += ['-p', f'{key}:={param_text(value)}']
         for src, dst in (remaps or {}).items():
             cmd += ['-r', f'{src}:={dst}']
-        log_path = self.log_dir / f'{node_name}.log'
+        return self.start_command(node_name, cmd)
+
+    def start_command(self, name: str, argv: Sequence[str]) -> NodeProcess:
+        """Start any command ``argv`` as one of the graph's processes (under its prefix, with
+        its environment, logged to ``<name>.log``, stopped with the rest)."""
+        log_path = self.log_dir / f'{name}.log'
         log_file = open(log_path, 'wb')  # noqa: SIM115 (closed in stop())
-        popen = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, env=self.env,
+        popen = subprocess.Popen([*self.prefix, *argv], stdout=log_file,
+                                 stderr=subprocess.STDOUT, env=self.env,
                                  start_new_session=True)
-        proc = NodeProcess(node_name, popen, log_path, log_file)
+        proc = NodeProcess(name, popen, log_path, log_file)
         self.nodes.append(proc)
         return proc
 
