@@ -73,7 +73,12 @@ class GraphOperator:
         return str(res.message)
 
     def set_params(self, node: str, values: dict[str, object]) -> None:
-        """Set parameters of ``node`` atomically; StageError with its reason if refused."""
+        """Set parameters of ``node`` atomically; StageError with its reason if refused.
+
+        Sent once the node's parameter services are matched: a request sent before is lost
+        (a node just restarted, on a loaded machine, answers nothing otherwise)."""
+        self.wait(f'the parameter services of {node}', self.params[node].services_are_ready,
+                  30.0)
         future = self.params[node].set_parameters_atomically(
             [Parameter(k, value=v) for k, v in values.items()])
         self.wait(f'parameters {list(values)} on {node}', future.done, 10.0)

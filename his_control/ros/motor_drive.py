@@ -323,12 +323,17 @@ class MotorDriveNode(OutputNode):
     # --- faults ---------------------------------------------------------------------------
     def _stop_for_fault(self, reason: str) -> None:
         """Stop the motor (quick stop + disable) and stay stopped until re-activated."""
-        if not self.fault:
+        new = not self.fault
+        if new:
             self.faults += 1
             self.get_logger().error(f'motor stopped for a fault: {reason}')
         self.fault = reason
         if self.drive is not None:
             self._halt(self.drive)
+        if new:
+            # Said at once, not at the next 1 Hz status (diagnostic_updater's force_update):
+            # a supervisor waiting for the ERROR hears it with the stop.
+            self._on_diagnostics()
 
     # --- inputs ---------------------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:

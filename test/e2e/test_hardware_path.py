@@ -265,7 +265,7 @@ def test_drive_faults_stop_the_motor_and_recover(
     t_lo, rx = clock.now_ns(), time.monotonic()
     op.set_params('sim_rig', {'device_faults.drive': kind})
     t_hi = clock.rig_time_after()
-    status = _error(clock, op, rx, says)
+    status = _error(op, rx, says)
     clock.spin(1.0)
     stop = _stopped_from(applied, t_lo)
     assert stop is not None, f'{kind}: the motor never stopped'
@@ -291,8 +291,9 @@ def test_drive_faults_stop_the_motor_and_recover(
     op.trigger(op.reset)
     op.wait('motor_drive to activate again', lambda: op.lifecycle('motor_drive', 'activate'),
             30.0, progress=clock.heard_ns)
-    clock.until('the drive enabled again', lambda: op.value(
-        'motor_drive: drive', 'drive_state') == 'operation_enabled', 10.0)
+    # Statuses come at 1 Hz of wall time: waits on them are in wall time.
+    op.wait('the drive enabled again', lambda: op.value(
+        'motor_drive: drive', 'drive_state') == 'operation_enabled', 30.0)
     op.trigger(op.drop)
     t_back = clock.now_ns()
     clock.until('the loop driving the motor again', lambda: any(
@@ -300,12 +301,15 @@ def test_drive_faults_stop_the_motor_and_recover(
     graph.check_alive()
 
 
-def _error(clock: RigClock, op: Operator, rx: float, says: str) -> str:
+def _error(op: Operator, rx: float, says: str) -> str:
     """The first ERROR of motor_drive heard after ``rx`` whose message holds ``says``."""
     def found() -> str | None:
         return next((d.message for d in op.diags_of('motor_drive: drive', rx)
                      if d.level == ERROR and says.lower() in d.message.lower()), None)
-    clock.until(f'motor_drive to say ERROR {says!r}', lambda: found() is not None, 5.0)
+    # motor_drive says a fault with the stop, its supervision runs on the steady clock: a
+    # wait in wall time (in rig time, the lock-stepped rig running ahead at RTF could end it
+    # before a loaded motor_drive has said it).
+    op.wait(f'motor_drive to say ERROR {says!r}', lambda: found() is not None, 30.0)
     message = found()
     assert message is not None
     return message
@@ -336,7 +340,7 @@ def test_motor_drive_killed_the_drive_stops_by_itself(
     os.killpg(proc.popen.pid, signal.SIGKILL)
     assert proc.popen.wait(timeout=10) == -signal.SIGKILL
     graph.stop_node(proc)
-    clock.until('sim_rig to report the drive stopped', lambda: op.value(
+    op.wait('sim_rig to report the drive stopped', lambda: op.value(
         'sim_rig: rig', 'drive_state') in ('quick_stop_active', 'fault', 'switch_on_disabled')
         and (d := op.latest('sim_rig: rig')) is not None and d.rx > rx, 30.0)
     clock.spin(0.5)

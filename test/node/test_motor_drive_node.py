@@ -338,11 +338,28 @@ def test_drive_fault_with_emcy_stops_the_motor_until_cleared_reset_activated(
         bench_factory: Any) -> None:
     b = bench_factory()
     b.running(8.0)
+    # The ERROR goes out with the stop itself, not at the next 1 Hz status: what the node
+    # had published when its fault was set is checked inside the same call.
+    published: list[DiagnosticArray] = []
+    said_with_stop: list[bool] = []
+    publish, stop = b.node.pub_diag.publish, b.node._stop_for_fault
+
+    def spy_publish(msg: DiagnosticArray) -> None:
+        published.append(msg)
+        publish(msg)
+
+    def spy_stop(reason: str) -> None:
+        before = len(published)
+        stop(reason)
+        said_with_stop.append(any(s.level == DiagnosticStatus.ERROR and reason in s.message
+                                  for m in published[before:] for s in m.status))
+    b.node.pub_diag.publish, b.node._stop_for_fault = spy_publish, spy_stop
     b.sim.inject('fault', 0x2310)
     # The first poll may see the fault reaction before the EMCY: both are problems.
     assert b.stream(8.0, lambda: b.node.fault != '' and any(
         'EMCY 0x2310' in p for p in b.node.feedback.problems))
     assert b.spin(b.sim_state('fault')) and b.speed() == 0.0
+    assert said_with_stop[0], 'the fault was not published with the stop'
 
     def reported() -> bool:
         return any(s.level == DiagnosticStatus.ERROR and
