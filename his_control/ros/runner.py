@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import faulthandler
 import signal
+import time
 from types import FrameType
 from typing import Any, Callable, Sequence
 
@@ -48,6 +49,8 @@ DEFAULT_EXECUTOR = 'events'
 #: Longest wait inside one executor slice: how long a stop request waits at most.
 SPIN_SLICE_S = 0.1
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: A second stop signal this soon after the first is the same request (s).
+DUPLICATE_S = 2.0
 
 
 class StopRequest:
@@ -56,13 +59,18 @@ class StopRequest:
     Before the spin starts (the nodes are still being built) a signal raises
     KeyboardInterrupt, as Python's default SIGINT handler would. While spinning it only sets
     :attr:`requested`: Python runs a handler between any two bytecodes, i.e. possibly inside a
-    callback, which must neither be interrupted nor find the context gone. A second signal
-    after the request raises KeyboardInterrupt.
+    callback, which must neither be interrupted nor find the context gone. A signal within
+    :data:`DUPLICATE_S` of the first is the same request again and is ignored: Ctrl-C under
+    ``ros2 launch`` reaches a node twice, from the terminal (the whole process group) and
+    from launch, which passes it on. A signal after that raises KeyboardInterrupt (the way
+    out when the stop hangs).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self.requested = False
         self.spinning = False
+        self._clock = clock
+        self._first: float | None = None
         self._previous: dict[int, Any] = {}
 
     def install(self) -> None:
@@ -81,10 +89,16 @@ class StopRequest:
         self._previous.clear()
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
-        if not self.spinning or self.requested:
-            self.requested = True
-            raise KeyboardInterrupt
+        now = self._clock()
         self.requested = True
+        if self._first is None:
+            self._first = now
+            if not self.spinning:
+                raise KeyboardInterrupt
+            return
+        if now - self._first < DUPLICATE_S:
+            return                      # the same stop request, delivered twice
+        raise KeyboardInterrupt
 
 
 def make_executor(kind: str, context: Context | None = None) -> Executor:
@@ -200,3 +214,10 @@ def run_nodes(name: str, factories: Sequence[Callable[[], Node]],
             node.destroy_node()
         rclpy.try_shutdown()
         stop.restore()
+        if stop.requested:
+            # The process exits now. A copy of the stop signal may still be on its way
+            # (launch passes Ctrl-C on after the terminal's): Python resets its handlers to
+            # the default action while it finalizes, and SIGINT would then end a clean exit
+            # as "killed by SIGINT" (-2). Ignored from here; a hang is ended by faulthandler.
+            for sig in _STOP_SIGNALS:
+                signal.signal(sig, signal.SIG_IGN)

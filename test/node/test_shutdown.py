@@ -29,7 +29,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from rcl_interfaces.srv import ListParameters  # noqa: E402
 
-from his_control.ros.runner import StopRequest  # noqa: E402
+from his_control.ros.runner import DUPLICATE_S, StopRequest  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -163,10 +163,15 @@ def test_stop_request_only_notes_a_signal_while_spinning() -> None:
     stop = StopRequest()
     with pytest.raises(KeyboardInterrupt):
         stop(signal.SIGINT, None)                # still building the nodes
-    stop = StopRequest()
+    now = [100.0]
+    stop = StopRequest(clock=lambda: now[0])
     stop.spinning = True
     stop(signal.SIGTERM, None)                   # noted, nothing raised
     assert stop.requested
+    # Ctrl-C under ros2 launch: the terminal's SIGINT and launch's own, a moment apart.
+    now[0] += 0.5
+    stop(signal.SIGINT, None)                    # the same request: ignored
+    now[0] += DUPLICATE_S
     with pytest.raises(KeyboardInterrupt):
         stop(signal.SIGINT, None)                # a second one while stopping
 
