@@ -1,6 +1,8 @@
 """Find the package's installed data (config/, models) without importing ROS.
 
-Search order: ``$HIS_CONTROL_SHARE``; each prefix of ``$AMENT_PREFIX_PATH`` (a sourced Jazzy
+Search order for a config file: ``$HIS_CONTROL_CONFIG`` (a config folder of the operator's,
+e.g. a launch file's ``config_dir``), then config/ of the share folders: ``$HIS_CONTROL_SHARE``;
+each prefix of ``$AMENT_PREFIX_PATH`` (a sourced Jazzy
 workspace); the interpreter prefix (pip installs ``share/his_control`` there); the source tree
 (an editable install or a checkout).
 """
@@ -34,9 +36,13 @@ def config_path(name: str | os.PathLike[str]) -> Path:
     path = Path(name)
     if path.is_absolute() or path.exists():
         return path
-    for share in share_dirs():
-        candidate = share / 'config' / path
+    folders = [share / 'config' for share in share_dirs()]
+    own = os.environ.get('HIS_CONTROL_CONFIG')
+    if own:
+        folders.insert(0, Path(own))
+    for folder in folders:
+        candidate = folder / path
         if candidate.exists():
             return candidate
     raise ConfigError(f'config file {name} not found (looked in the working folder and in '
-                      f'{", ".join(str(s / "config") for s in share_dirs()) or "no share dir"})')
+                      f'{", ".join(str(f) for f in folders) or "no share dir"})')

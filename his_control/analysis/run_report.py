@@ -36,6 +36,7 @@ from his_control.core.closed_loop import DropTrace
 from his_control.core.errors import HisControlError
 from his_control.core.units import NS, stamp_ns
 from his_control.core.yaml_io import YamlError, load_yaml_file
+from his_control.orchestration.description import RECORDED_TOPICS
 from his_control.recording.bag_reader import (Bag, BagReadError, joint_field, parameters_at,
                                               read_bag)
 
@@ -46,17 +47,8 @@ KINDS = ('fvi', 'drop')
 BAGS = 'bags'
 FVI_FROM_BAGS = 'fvi_from_bags'
 #: The topics every stage records, per rig (relative names; the namespace of the graph).
-TOPICS = {
-    'sim': ('sim/truth', 'actuator/state', 'actuator/speed_cmd', 'his/pressure/p1',
-            'his/pressure/p2', 'lvdt/left/raw', 'lvdt/right/raw', 'lvdt/left/displacement',
-            'lvdt/right/displacement', 'roll/measured', 'roll/estimate',
-            'disturbance/roll_moment', 'fvi/progress', '/diagnostics', '/parameter_events'),
-    'hardware': ('actuator/state', 'actuator/speed_cmd', 'his/pressure/p1', 'his/pressure/p2',
-                 'lvdt/left/raw', 'lvdt/right/raw', 'lvdt/left/displacement',
-                 'lvdt/right/displacement', 'roll/measured', 'roll/estimate',
-                 'disturbance/roll_moment', 'disturbance/measured', 'fvi/progress',
-                 '/diagnostics', '/parameter_events'),
-}
+#: The topics each rig's stages record (the graph description's).
+TOPICS = RECORDED_TOPICS
 
 
 class RunFolderError(HisControlError):

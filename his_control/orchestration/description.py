@@ -30,6 +30,8 @@ class NodeSpec:
     config: str | None
     #: parameters that make this node what it is (e.g. a driver's side)
     params: Mapping[str, object] = field(default_factory=dict)
+    #: a managed (lifecycle) node: configured and activated by transitions
+    managed: bool = False
 
     def config_file(self) -> Path | None:
         """Its parameter file (resolved as :func:`his_control.resources.config_path` does)."""
@@ -41,11 +43,13 @@ NODES: dict[str, NodeSpec] = {spec.name: spec for spec in (
     NodeSpec('lvdt_left', 'lvdt_driver', 'lvdt_driver.yaml', {'side': 'left'}),
     NodeSpec('lvdt_right', 'lvdt_driver', 'lvdt_driver.yaml', {'side': 'right'}),
     NodeSpec('roll_estimator', 'roll_estimator', 'roll_estimator.yaml'),
-    NodeSpec('lqr_controller', 'lqr_controller', 'lqr_controller.yaml'),
-    NodeSpec('fvi_sweep', 'fvi_sweep', 'fvi_sweep.yaml'),
-    NodeSpec('motor_drive', 'motor_drive', 'motor_drive.yaml'),   # the real rig only
+    NodeSpec('lqr_controller', 'lqr_controller', 'lqr_controller.yaml', managed=True),
+    NodeSpec('fvi_sweep', 'fvi_sweep', 'fvi_sweep.yaml', managed=True),
+    NodeSpec('motor_drive', 'motor_drive', 'motor_drive.yaml',   # the real rig only
+             managed=True),
     NodeSpec('pressure_sensors', 'pressure_sensors', 'pressure_sensors.yaml'),   # real rig
-    NodeSpec('roll_actuator', 'roll_actuator', 'roll_actuator.yaml'),   # the real rig only
+    NodeSpec('roll_actuator', 'roll_actuator', 'roll_actuator.yaml',   # the real rig only
+             managed=True),
     NodeSpec('mcap_recorder', 'mcap_recorder', None),
     NodeSpec('bag_player', 'bag_player', None),
 )}
@@ -60,6 +64,35 @@ LOOP: tuple[str, ...] = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
 #: (:func:`rig_devices`) the devices are simulated beneath them.
 HARDWARE_LOOP: tuple[str, ...] = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator',
                                   'lqr_controller', 'motor_drive')
+
+#: The hardware rig's graph (what ``his_experiment --rig hardware`` and
+#: ``hardware_rig.launch.py`` start), in start order: the drivers, the estimator and the
+#: controller.
+HARDWARE_NODES: tuple[str, ...] = ('lvdt_left', 'lvdt_right', 'motor_drive',
+                                   'pressure_sensors', 'roll_actuator', 'roll_estimator',
+                                   'lqr_controller')
+#: The hardware rig's own settings for those nodes (the LVDT drivers on the ADC, ...), given
+#: after each node's own file and before the operator's parameter files.
+HARDWARE_FILE = 'rig_hardware.yaml'
+
+#: Each rig's graph: its nodes in start order and the files given after each node's own.
+RIG_GRAPHS: Mapping[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    'sim': (LOOP, ()),
+    'hardware': (HARDWARE_NODES, (HARDWARE_FILE,)),
+}
+
+#: The topics a run records on each rig (the main job's stages, a launch with record:=true).
+RECORDED_TOPICS: Mapping[str, tuple[str, ...]] = {
+    'sim': ('sim/truth', 'actuator/state', 'actuator/speed_cmd', 'his/pressure/p1',
+            'his/pressure/p2', 'lvdt/left/raw', 'lvdt/right/raw', 'lvdt/left/displacement',
+            'lvdt/right/displacement', 'roll/measured', 'roll/estimate',
+            'disturbance/roll_moment', 'fvi/progress', '/diagnostics', '/parameter_events'),
+    'hardware': ('actuator/state', 'actuator/speed_cmd', 'his/pressure/p1', 'his/pressure/p2',
+                 'lvdt/left/raw', 'lvdt/right/raw', 'lvdt/left/displacement',
+                 'lvdt/right/displacement', 'roll/measured', 'roll/estimate',
+                 'disturbance/roll_moment', 'disturbance/measured', 'fvi/progress',
+                 '/diagnostics', '/parameter_events'),
+}
 
 #: Every node but the rig on the rig's clock (``/clock``).
 SIM_TIME: Mapping[str, object] = {'use_sim_time': True}

@@ -36,7 +36,8 @@ from std_srvs.srv import Trigger
 
 from his_control.core.errors import MessageError
 from his_control.core.units import NS
-from his_control.orchestration.description import lockstep_rig, start_loop, start_node
+from his_control.orchestration.description import (HARDWARE_FILE, HARDWARE_NODES, LOOP,
+                                                   lockstep_rig, start_loop, start_node)
 from his_control.orchestration.graph import Graph
 from his_control.orchestration.harness import GraphProbe
 from his_control.orchestration.operator import StageError
@@ -45,13 +46,7 @@ from his_control.ros.msgs import (RefusalLog, diag_status, joint_value, joint_va
                                   stamp_to_ns, vector_x)
 
 Row = tuple[float, ...]
-#: The hardware rig's nodes the job starts (without --attach), in start order.
-HARDWARE_NODES = ('lvdt_left', 'lvdt_right', 'motor_drive', 'pressure_sensors',
-                  'roll_actuator', 'roll_estimator', 'lqr_controller')
-#: The hardware rig's own settings for those nodes (the LVDT drivers on the ADC, ...), given
-#: after each node's own file and before the operator's --params-file.
-HARDWARE_FILE = 'rig_hardware.yaml'
-SIM_NODES = ('sim_rig', 'lvdt_left', 'lvdt_right', 'roll_estimator', 'lqr_controller')
+SIM_NODES = LOOP
 OPERATOR_STATUS = 'his_experiment: operator'
 #: Rig seconds recorded at rest before each drop.
 REST_S = 1.5

@@ -20,11 +20,7 @@ fail; all traffic stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, th
 """
 from __future__ import annotations
 
-import os
 import re
-import signal
-import subprocess
-import time
 from importlib import metadata
 from pathlib import Path
 from typing import Callable, Iterator
@@ -32,7 +28,7 @@ from typing import Callable, Iterator
 import pytest
 
 import ros2_tools
-from ros2_tools import Cli
+from ros2_tools import Cli, Run, lifecycle_set, wait_for
 
 can = pytest.importorskip('can')
 
@@ -55,55 +51,6 @@ def cli(workspace: Path) -> Iterator[Cli]:
     ros2_tools.tools_venv()
     with claim_domain() as claim:
         yield Cli(claim.domain_id, workspace)
-
-
-class Run:
-    """``ros2 ARGS...`` in the background in its own session, logged to a file."""
-
-    def __init__(self, cli: Cli, log: Path, *args: str) -> None:
-        self.log = log
-        self._out = log.open('w')
-        self.proc = subprocess.Popen(cli.argv(*args), env=cli.env, stdout=self._out,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
-
-    @classmethod
-    def node(cls, cli: Cli, log: Path, exe: str, *ros_args: str) -> Run:
-        """``ros2 run his_control EXE --ros-args ROS_ARGS...``."""
-        return cls(cli, log, 'run', 'his_control', exe, '--ros-args', *ros_args)
-
-    def text(self) -> str:
-        return self.log.read_text(errors='replace')
-
-    def ctrl_c(self, timeout_s: float = 30.0) -> int:
-        """SIGINT to the whole process group (what Ctrl-C in a terminal does); its exit code."""
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-        try:
-            return self.proc.wait(timeout_s)
-        finally:
-            self.kill()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
-        self._out.close()
-
-
-def wait_for(predicate: Callable[[], bool], what: str, *runs: Run) -> None:
-    """Until ``predicate()`` (polled), or fail with the logs of ``runs``."""
-    deadline = time.monotonic() + WAIT_S
-    while not predicate():
-        for r in runs:
-            assert r.proc.poll() is None, f'{what}: {r.log.name} exited\n{r.text()}'
-        assert time.monotonic() < deadline, \
-            f'{what}: not within {WAIT_S} s\n' + '\n'.join(r.text()[-3000:] for r in runs)
-        time.sleep(0.05)
-
-
-def lifecycle_set(cli: Cli, node: str, transition: str) -> None:
-    result = cli.graph('lifecycle', 'set', node, transition)
-    assert 'Transitioning successful' in result.stdout, result.stdout + result.stderr
 
 
 def publish(cli: Cli, log: Path, topic: str, type_name: str, values: str) -> Run:
