@@ -22,6 +22,14 @@ class StageError(RuntimeError):
     """A stage of a job failed; the message says which and why."""
 
 
+class WaitTimeout(StageError):
+    """A wait ran out of time (what it waited for never came)."""
+
+
+#: How often a parameter change is sent before its wait gives up.
+SET_TRIES = 3
+
+
 class GraphOperator:
     """One node and executor on ``ctx``, with the rig's services and parameter clients."""
 
@@ -53,8 +61,8 @@ class GraphOperator:
                     deadline = time.monotonic() + timeout_s
             if time.monotonic() > deadline:
                 stalled = ' with no progress' if progress is not None else ''
-                raise StageError(f'timed out after {timeout_s:.0f} s{stalled} waiting for '
-                                 f'{what}')
+                raise WaitTimeout(f'timed out after {timeout_s:.0f} s{stalled} waiting for '
+                                  f'{what}')
             self.graph.check_alive()
             self.executor.spin_once(timeout_sec=0.02)
 
@@ -75,13 +83,24 @@ class GraphOperator:
     def set_params(self, node: str, values: dict[str, object]) -> None:
         """Set parameters of ``node`` atomically; StageError with its reason if refused.
 
-        Sent once the node's parameter services are matched: a request sent before is lost
-        (a node just restarted, on a loaded machine, answers nothing otherwise)."""
+        Sent once the node's parameter services are matched, and sent again (the same
+        values: idempotent) when no answer comes in 10 s: a request or its answer that goes
+        out before both directions of the service are matched is lost (a node just
+        restarted, on a loaded machine, answered nothing otherwise).
+        """
         self.wait(f'the parameter services of {node}', self.params[node].services_are_ready,
                   30.0)
-        future = self.params[node].set_parameters_atomically(
-            [Parameter(k, value=v) for k, v in values.items()])
-        self.wait(f'parameters {list(values)} on {node}', future.done, 10.0)
+        what = f'parameters {list(values)} on {node}'
+        for attempt in range(SET_TRIES):
+            future = self.params[node].set_parameters_atomically(
+                [Parameter(k, value=v) for k, v in values.items()])
+            try:
+                self.wait(what, future.done, 10.0)
+                break
+            except WaitTimeout:
+                future.cancel()
+                if attempt == SET_TRIES - 1:
+                    raise
         result = future.result().result
         if not result.successful:
             raise StageError(f'{node} refused {values}: {result.reason}')
