@@ -98,9 +98,9 @@ COMMAND = 'actuator/speed_cmd'
 DIAGNOSTICS = '/diagnostics'
 LOOP_TOPICS = (*RIG_TOPICS, *DISPLACEMENT.values(), *ESTIMATOR_TOPICS, COMMAND, DIAGNOSTICS)
 #: each node's status name on /diagnostics
-STATUS = {'sim_rig': 'sim_rig: rig', 'lvdt_left': 'lvdt_driver: left',
-          'lvdt_right': 'lvdt_driver: right', 'roll_estimator': 'roll_estimator',
-          'lqr_controller': 'lqr_controller', 'mcap_recorder': 'mcap_recorder: bag'}
+STATUS = {'sim_rig': 'sim_rig: rig', 'lvdt_left': 'lvdt_left: sensor',
+          'lvdt_right': 'lvdt_right: sensor', 'roll_estimator': 'roll_estimator: estimate',
+          'lqr_controller': 'lqr_controller: controller', 'mcap_recorder': 'mcap_recorder: bag'}
 NODES = tuple(STATUS)
 #: controller command statuses: one published command each (the rest are flags)
 COMMAND_STATUSES = ('active', 'passive', 'invalid', 'stale', 'no_actuator')

@@ -16,3 +16,8 @@ lqr_controller:
     actuator_timeout_s: 0.1
     estimate_max_age_s: 0.05         # older on arrival: dropped, never a command
     future_stamp_tolerance_s: 0.02   # inputs stamped further ahead of the clock: refused
+    rate_check:                       # commands per second while active: WARN outside [min (1 - tol), max (1 + tol)]
+      min_hz: 200.0                    # the LVDT sample rate
+      max_hz: 200.0
+      tolerance: 0.1
+      window: 5                        # status periods (s) the rate is taken over

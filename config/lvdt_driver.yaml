@@ -8,6 +8,11 @@
 lvdt_left:
   ros__parameters:
     side: left
+    rate_check:                       # samples published per second (sample_rate_hz): WARN outside [min (1 - tol), max (1 + tol)]
+      min_hz: 200.0                    # the LVDT sample rate
+      max_hz: 200.0
+      tolerance: 0.1
+      window: 5                        # status periods (s) the rate is taken over
     backend: topic                     # topic (lvdt/left/raw), iio or serial
     sample_rate_hz: 200.0              # nominal; iio is polled at it
     stroke_m: 0.1                      # beyond +/- this: out_of_stroke
@@ -35,6 +40,11 @@ lvdt_left:
 lvdt_right:
   ros__parameters:
     side: right
+    rate_check:                       # samples published per second (sample_rate_hz): WARN outside [min (1 - tol), max (1 + tol)]
+      min_hz: 200.0                    # the LVDT sample rate
+      max_hz: 200.0
+      tolerance: 0.1
+      window: 5                        # status periods (s) the rate is taken over
     backend: topic
     sample_rate_hz: 200.0
     stroke_m: 0.1

@@ -31,3 +31,8 @@ roll_estimator:
     invalid_timeout_s: 0.5              # then estimate_valid = 0
     predict_rate_hz: 100.0              # predictions while measurements are missing
     future_stamp_tolerance_s: 0.02      # inputs stamped further ahead of the clock: refused
+    rate_check:                       # estimates per second: WARN outside [min (1 - tol), max (1 + tol)]
+      min_hz: 200.0                    # the LVDT sample rate
+      max_hz: 200.0
+      tolerance: 0.1
+      window: 5                        # status periods (s) the rate is taken over

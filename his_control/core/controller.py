@@ -25,6 +25,7 @@ from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lqr import LqrDesign, LqrDesignParams, design_lqr
 from his_control.core.lti import TransferFunction
 from his_control.core.params import Params, nested, param
+from his_control.core.rate import RateCheckParams
 from his_control.core.rig_description import RigDescription
 from his_control.core.units import NS
 
@@ -64,6 +65,9 @@ class LqrControllerParams(Params):
     future_stamp_tolerance_s: float = param(0.02, 'an estimate or actuator state stamped more '
                                             'than this ahead of the node clock is refused '
                                             '(counted)', lo=0.0, hi=1.0)
+    #: the band of the command rate while active (one command per estimate: the LVDT sample
+    #: rate): its own status '<node>: command rate'
+    rate_check: RateCheckParams = nested(RateCheckParams)
 
     def check(self) -> None:
         if self.brake_distance_m >= self.travel_limit_m:

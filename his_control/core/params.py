@@ -253,7 +253,8 @@ def load_node_yaml(path: str | Path, node_name: str,
                    warn: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Read the ``ros__parameters`` of ``node_name`` from a ROS 2 parameter file, flattened.
 
-    Accepts the node name with or without a leading slash, and the ``/**`` wildcard. A file
+    Accepts the node name with or without a leading slash, the ``/**`` wildcard and
+    ``/**/<node>`` (the node in any namespace, as rcl matches it). A file
     that cannot be read, is not YAML, is not a mapping of node names, or has no section for
     ``node_name`` raises ConfigError (one line: the file and the reason). What the file says
     only: :func:`his_control.core.rig_description.load_node_config` adds the rig file's
@@ -271,7 +272,7 @@ def load_node_yaml(path: str | Path, node_name: str,
                           f'{type(doc).__name__}')
     params: dict[str, Any] = {}
     found = False
-    for key in ('/**', node_name, '/' + node_name.lstrip('/')):
+    for key in ('/**', '/**/' + node_name.lstrip('/'), node_name, '/' + node_name.lstrip('/')):
         section = doc.get(key)
         if section is None:
             continue

@@ -52,7 +52,7 @@ OPERATOR_STATUS = 'his_experiment: operator'
 REST_S = 1.5
 DRIVE_STATUS = 'motor_drive: drive'
 ACTUATOR_STATUS = 'roll_actuator: actuator'
-LVDT_STATUS = ('lvdt_driver: left', 'lvdt_driver: right')
+LVDT_STATUS = ('lvdt_left: sensor', 'lvdt_right: sensor')
 
 
 @dataclass

@@ -130,6 +130,8 @@ class FviSweepNode(ManagedNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('fvi_sweep', **kwargs)
+        #: its status on /diagnostics, '<node>: <task>' as diagnostic_updater names them
+        self.status_name = f'{self.get_name()}: sweep'
         self.binding = ParamBinding(self, FviSweepParams, on_change=self._check_change)
         # What configure would refuse is refused at start (the process exits with the
         # reason) instead of leaving an idle node that fails later.
@@ -410,7 +412,7 @@ class FviSweepNode(ManagedNode):
             self._publish_progress()
             return
         state = self.lifecycle_state
-        status = diag_status('fvi_sweep', 'fvi_sweep', DiagnosticStatus.OK,
+        status = diag_status(self.status_name, 'fvi_sweep', DiagnosticStatus.OK,
                              f'idle ({state}): the rig is not excited',
                              {'state': state, 'malformed_messages': self._refusals.malformed})
         self._publish_status(status)
@@ -455,7 +457,7 @@ class FviSweepNode(ManagedNode):
             # the plan and the instant it started on the node clock (ns; empty before).
             'plan_start_ns': '' if s.plan_start_ns is None else str(s.plan_start_ns),
             'plan': self._plan_text(s)}
-        status = diag_status('fvi_sweep', 'fvi_sweep', level, self._last_event, values)
+        status = diag_status(self.status_name, 'fvi_sweep', level, self._last_event, values)
         self._publish_status(status)
 
 

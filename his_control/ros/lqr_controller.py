@@ -35,12 +35,13 @@ from his_control.core.controller import Command, LqrController, LqrControllerPar
 from his_control.core.errors import ConfigError, HisControlError, MessageError, SampleError
 from his_control.core.lqr import design_lqr
 from his_control.core.model_io import load_model
+from his_control.core.rate import FrequencyStatus
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
 from his_control.ros.lifecycle import ManagedNode
 from his_control.ros.msgs import (LATEST_QOS, STATE_QOS, STREAM_QOS, RefusalLog, diag_status,
                                   joint_state, joint_value, joint_values, ns_to_stamp,
-                                  stamp_to_ns)
+                                  rate_status, stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -50,6 +51,8 @@ class LqrControllerNode(ManagedNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('lqr_controller', **kwargs)
+        #: its status on /diagnostics, '<node>: <task>' as diagnostic_updater names them
+        self.status_name = f'{self.get_name()}: controller'
         self.declare_parameter('autostart', False, ParameterDescriptor(
             read_only=True, description='configure and activate at start (in the configured '
             'mode: passive holds the actuator); otherwise wait for the lifecycle requests'))
@@ -69,8 +72,10 @@ class LqrControllerNode(ManagedNode):
         self._refusals = RefusalLog(self.get_logger())
         self._wanted: dict[int, tuple[str, ...]] = {}
         self._age: list[float] = []           # estimate age at command time, s, per period
+        self._rate: FrequencyStatus | None = None    # commands published (made below)
         self.binding = ParamBinding(self, LqrControllerParams, on_change=self._redesign,
                                     rig_node='lqr_controller')
+        self._rate = FrequencyStatus(self.binding.value.rate_check)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         # On the steady clock: /diagnostics must not go silent when sim time stalls (no
         # /clock yet, or the clock source gone).
@@ -171,6 +176,8 @@ class LqrControllerNode(ManagedNode):
             self.controller.swap(new, self.controller.design)
         if new.mode != old.mode:
             self.get_logger().info(f'mode {old.mode} -> {new.mode}')
+        if self._rate is not None:
+            self._rate.set_params(new.rate_check)
 
     def _on_set_active(self, req: SetBool.Request, res: SetBool.Response) -> SetBool.Response:
         mode = 'active' if req.data else 'passive'
@@ -243,13 +250,15 @@ class LqrControllerNode(ManagedNode):
             return
         self.pub_cmd.publish(joint_state(stamp_ns, ['his_motor'], [0.0], [cmd.speed_rad_s],
                                          [0.0]))
+        if self._rate is not None:
+            self._rate.tick()
 
     def _on_diagnostics(self) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = ns_to_stamp(self.get_clock().now().nanoseconds)
         c = self.controller
         if c is None:
-            status = diag_status('lqr_controller', 'lqr_controller', DiagnosticStatus.OK,
+            status = diag_status(self.status_name, 'lqr_controller', DiagnosticStatus.OK,
                                  'not configured', {})
         else:
             cmd = self._last_cmd
@@ -284,9 +293,20 @@ class LqrControllerNode(ManagedNode):
             last_error = self._refusals.take_last()
             if last_error and level == DiagnosticStatus.OK:
                 level, message = DiagnosticStatus.WARN, last_error
-            status = diag_status('lqr_controller', 'lqr_controller', level, message, values)
+            status = diag_status(self.status_name, 'lqr_controller', level, message, values)
         arr.status.append(status)
+        arr.status.append(self._rate_status())
         self.pub_diag.publish(arr)
+
+    def _rate_status(self) -> DiagnosticStatus:
+        """The command rate against its band while active; inactive, no command is due."""
+        name, now = f'{self.get_name()}: command rate', self.get_clock().now().nanoseconds
+        assert self._rate is not None
+        if self.pub_cmd is None or not self.pub_cmd.is_activated:
+            self._rate.clear(now)          # the window starts again at activation
+            return diag_status(name, 'actuator/speed_cmd', DiagnosticStatus.OK,
+                               f'{self.lifecycle_state}: no commands due', {})
+        return rate_status(name, 'actuator/speed_cmd', self._rate.check(now))
 
 
 def _regate(old: StampGate, future_tolerance_s: float, max_age_s: float | None) -> StampGate:

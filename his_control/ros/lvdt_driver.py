@@ -45,12 +45,13 @@ from his_control.core.lvdt.diagnostics import RateMeter, diagnostic_summary
 from his_control.core.lvdt.params import LvdtDriverParams, resolve_side
 from his_control.core.lvdt.zeroing import ZeroWindow, zero_changes
 from his_control.core.params import to_flat
+from his_control.core.rate import FrequencyStatus
 from his_control.core.stamp_gate import StampGate
 from his_control.io.iio import IioReader
 from his_control.io.serial_daq import SerialPortReader
 from his_control.ros.grid_sampler import GridSampler
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, RefusalLog, check_finite, check_frame,
-                                  diag_status, ns_to_stamp, stamp_to_ns)
+                                  diag_status, ns_to_stamp, rate_status, stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -71,6 +72,7 @@ class LvdtDriverNode(Node):
         self.frame_id = f'lvdt_{self.side}'
         self.checker = LvdtChecker(p, self._now_ns())
         self.rate = RateMeter(1.0)
+        self.rate_status = FrequencyStatus(p.rate_check)
         self.iio: IioReader | None = None
         self.serial: SerialPortReader | None = None
         self.sampler: GridSampler | None = None
@@ -108,7 +110,7 @@ class LvdtDriverNode(Node):
         # A few polls per timeout: a dropout is seen at most a quarter timeout late.
         self.create_timer(min(0.05, max(0.005, p.dropout_timeout_s / 4.0)), self._on_poll)
         # On the steady clock: /diagnostics never goes silent, in sim time before any /clock.
-        self.create_timer(1.0, self._publish_diagnostics,
+        self.create_timer(1.0, partial(self._publish_diagnostics, True),
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'{self.side} LVDT from {self.source} -> '
                                f'{self.resolve_topic_name(f"lvdt/{self.side}/displacement")}')
@@ -125,6 +127,7 @@ class LvdtDriverNode(Node):
                               f'{self.get_name()}')
         self.checker.reconfigure(new)
         self._zero.clear(new.zero_samples)
+        self.rate_status.set_params(new.rate_check)
         self._after_reading()
 
     # --- backends -------------------------------------------------------------------------
@@ -176,6 +179,7 @@ class LvdtDriverNode(Node):
             msg.header.frame_id = self.frame_id
             msg.point.z = verdict.z_m
             self.pub.publish(msg)
+            self.rate_status.tick()
         self._after_reading()
 
     def _on_poll(self) -> None:
@@ -228,7 +232,8 @@ class LvdtDriverNode(Node):
             self.get_logger().info(f'{self.side} LVDT: publishing', throttle_duration_sec=1.0)
         self._publish_diagnostics()
 
-    def _publish_diagnostics(self) -> None:
+    def _publish_diagnostics(self, periodic: bool = False) -> None:
+        """The driver's status; with ``periodic`` (the 1 Hz timer) its sample rate's too."""
         now = self._now_ns()
         level, message, values = diagnostic_summary(self.checker, self.rate.rate_hz(now))
         values['backend'] = self.binding.value.backend
@@ -246,8 +251,12 @@ class LvdtDriverNode(Node):
             values['serial_port_open'] = self.serial.is_open
         arr = DiagnosticArray()
         arr.header.stamp = ns_to_stamp(now)
-        arr.status.append(diag_status(f'lvdt_driver: {self.side}', self.source, _LEVELS[level],
+        arr.status.append(diag_status(f'{self.get_name()}: sensor', self.source, _LEVELS[level],
                                       message, values))
+        if periodic:
+            arr.status.append(rate_status(f'{self.get_name()}: sample rate',
+                                          f'lvdt/{self.side}/displacement',
+                                          self.rate_status.check(now)))
         self.pub_diag.publish(arr)
 
     def destroy_node(self) -> None:

@@ -191,6 +191,11 @@ def diag_status(name: str, hardware_id: str, level: bytes, message: str,
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
+def rate_status(name: str, hardware_id: str, rate: Any) -> DiagnosticStatus:
+    """The DiagnosticStatus of a :class:`his_control.core.rate.RateStatus`."""
+    return diag_status(name, hardware_id, bytes([rate.level]), rate.message, rate.values)
+
+
 def message_class(type_name: str) -> Any:
     """The Python class of ``pkg/msg/Type`` (imports ``pkg.msg``); SchemaError if none."""
     parts = type_name.split('/')

@@ -32,12 +32,13 @@ from his_control.core.units import NS
 from his_control.core.errors import MessageError, SampleError
 from his_control.core.estimation import RollEstimate, RollEstimator, RollEstimatorParams
 from his_control.core.model_io import load_model
+from his_control.core.rate import FrequencyStatus
 from his_control.core.stamp_gate import StampGate
 from his_control.resources import config_path
 from his_control.ros.intake import PolledInputs
 from his_control.ros.msgs import (SENSOR_QOS, STATE_QOS, STREAM_QOS, RefusalLog, diag_status,
                                   joint_value, joint_velocity, ns_to_stamp, point_z,
-                                  stamp_to_ns)
+                                  rate_status, stamp_to_ns)
 from his_control.ros.params import ParamBinding
 from his_control.ros.runner import run_node
 
@@ -49,6 +50,8 @@ class RollEstimatorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('roll_estimator', **kwargs)
+        #: its status on /diagnostics, '<node>: <task>' as diagnostic_updater names them
+        self.status_name = f'{self.get_name()}: estimate'
         self.binding = ParamBinding(self, RollEstimatorParams, on_change=self._check_change,
                                     rig_node='roll_estimator')
         p = self.binding.value
@@ -85,6 +88,7 @@ class RollEstimatorNode(Node):
         self._gate = StampGate(p.future_stamp_tolerance_s)
         self._refusals = RefusalLog(self.get_logger())
         self._diag_prev = (self.get_clock().now().nanoseconds, 0, 0.0, 0)
+        self._rate = FrequencyStatus(p.rate_check)
         self.create_timer(1.0 / p.predict_rate_hz, self._on_tick)
         # On the steady clock: /diagnostics never goes silent, in sim time before any /clock
         # or when it stalls (the figures are still per second of the node clock).
@@ -94,6 +98,7 @@ class RollEstimatorNode(Node):
     # --- parameters -----------------------------------------------------------------------
     def _check_change(self, _old: RollEstimatorParams, new: RollEstimatorParams) -> None:
         self.core.set_params(new)
+        self._rate.set_params(new.rate_check)
 
     # --- inputs ---------------------------------------------------------------------------
     def destroy_node(self) -> None:
@@ -163,6 +168,7 @@ class RollEstimatorNode(Node):
         js.velocity = array('d', (est.roll_rate_rad_s, *([0.0] * (n + 1))))
         js.effort = array('d', (est.disturbance_nm, 0.0, *est.sigma))
         self.pub_estimate.publish(js)
+        self._rate.tick()
         if est.measured_roll_rad is not None:
             msg = Vector3Stamped()
             msg.header.stamp = stamp
@@ -197,7 +203,7 @@ class RollEstimatorNode(Node):
         pairer = self.core.pairer
         arr = DiagnosticArray()
         arr.header.stamp = ns_to_stamp(now)
-        arr.status.append(diag_status('roll_estimator', 'roll_estimator', level, message, {
+        arr.status.append(diag_status(self.status_name, 'roll_estimator', level, message, {
             'status': status,
             'update_rate_hz': f'{(stats.updates - updates_prev) / period_s:.1f}'
                               if period_s > 0 else 'n/a',
@@ -215,6 +221,8 @@ class RollEstimatorNode(Node):
             **{f'stamps_refused_{k}': v for k, v in self._gate.counts.items()
                if k in ('unstamped', 'future')},
         }))
+        arr.status.append(rate_status(f'{self.get_name()}: update rate', 'roll/estimate',
+                                      self._rate.check(now)))
         self.pub_diag.publish(arr)
 
 

@@ -315,8 +315,8 @@ class Loop(RigClock):
         self.graph.check_alive()
         if not self.wait(self.running, timeout_s):
             p, now = self.probe, time.monotonic()
-            names = ('sim_rig: rig', 'lvdt_driver: left', 'lvdt_driver: right',
-                     'roll_estimator', 'lqr_controller')
+            names = ('sim_rig: rig', 'lvdt_left: sensor', 'lvdt_right: sensor',
+                     'roll_estimator: estimate', 'lqr_controller: controller')
             said = {n: (d.level, d.message) for n in names if (d := p.latest(n)) is not None}
             pytest.fail(
                 f'timed out waiting for {what} ({timeout_s} s of rig time): {len(p.truth)} rig '
@@ -388,8 +388,9 @@ def kept_running(lp: Loop, t0: int, t1: int, ctrl_before: Diag, what: str) -> No
     assert len(est) > 0.3 * (t1 - t0) / NS / PERIOD_S and all(est), \
         f'{what}: the estimate went invalid'
     rx = time.monotonic()
-    lp.until('a controller status', lambda: bool(p.diags_of('lqr_controller', rx)), 5.0)
-    after = p.latest('lqr_controller')
+    lp.until('a controller status',
+             lambda: bool(p.diags_of('lqr_controller: controller', rx)), 5.0)
+    after = p.latest('lqr_controller: controller')
     assert after.values['invalid'] == ctrl_before.values['invalid'], \
         f'{what}: the controller stopped the motor on an invalid estimate'
 
@@ -474,8 +475,8 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
     invalid_said: list[bool] = []
     for side, mode in LVDT_FAULTS:
         rig.wait_running(f'the loop to run before {side} {mode}')
-        driver = f'lvdt_driver: {side}'
-        ctrl_before = rig.fresh_status('lqr_controller')
+        driver = f'lvdt_{side}: sensor'
+        ctrl_before = rig.fresh_status('lqr_controller: controller')
         assert ctrl_before is not None
         rx_set, t_set = time.monotonic(), rig.now_ns()
         rig.set_rig(**{f'fault_{side}__mode': mode})
@@ -496,15 +497,15 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
             not e[2] for e in p.estimate[-50:] if e[3] > rx_set), 10.0)
         said = rig.said(driver, rx_set, ERROR, f'{mode}:')
         assert said.message.endswith('not publishing')
-        rig.said('roll_estimator', rx_set, ERROR, 'estimate invalid')
+        rig.said('roll_estimator: estimate', rx_set, ERROR, 'estimate invalid')
         # The controller says it stopped the motor: as the estimate is flagged invalid, or,
         # when the machine is so loaded that even the invalid estimates come late, as stale.
-        stopped = rig.said('lqr_controller', rx_set, ERROR, '', accept=STOPPED)
+        stopped = rig.said('lqr_controller: controller', rx_set, ERROR, '', accept=STOPPED)
         invalid_said.append(stopped.message == CTRL_INVALID)
         detect = LVDT['stuck_time_s'] if mode == 'stuck' else 0.0
         bound = detect + EST['invalid_timeout_s'] + SLACK_S
         rig.spin_to(max(rig.now_ns() + 3 * NS // 10, t_fault + int((bound + 0.3) * NS)))
-        ctrl_after = rig.fresh_status('lqr_controller')
+        ctrl_after = rig.fresh_status('lqr_controller: controller')
         answered = int(ctrl_after.values['invalid']) - int(ctrl_before.values['invalid'])
         rx_clear, t_clear = time.monotonic(), rig.now_ns()
         rig.set_rig(**{f'fault_{side}__mode': 'none'})
@@ -571,10 +572,10 @@ def test_lvdt_faults_stop_the_motor_until_cleared(rig: Loop, tmp_path: Path) -> 
         in_window = [u for s, u in applied if t_zero <= s <= t_clear]
         assert len(in_window) > 0.8 * (t_clear - t_zero) / NS / PERIOD_S
         assert all(u == 0.0 for u in in_window)
-        assert any(n == f'lvdt_driver: {side}' and lv == ERROR and m.startswith(f'{mode}:')
+        assert any(n == f'lvdt_{side}: sensor' and lv == ERROR and m.startswith(f'{mode}:')
                    for n, lv, m in diags), f'{side} {mode} not in the recorded diagnostics'
     assert any(invalid_said), 'the controller never said the estimate was flagged invalid'
-    assert any(n == 'lqr_controller' and lv == ERROR and m == CTRL_INVALID
+    assert any(n == 'lqr_controller: controller' and lv == ERROR and m == CTRL_INVALID
                for n, lv, m in diags)
 
 
@@ -587,8 +588,8 @@ def test_lvdt_spikes_are_rejected_and_never_drive_the_motor(rig: Loop, tmp_path:
               '/diagnostics')
     rec = rig.start_recorder(tmp_path / 'bag', topics)
     baseline = command_bound(rig, 2.0)
-    driver = 'lvdt_driver: right'
-    before, ctrl_before = p.latest(driver), rig.fresh_status('lqr_controller')
+    driver = 'lvdt_right: sensor'
+    before, ctrl_before = p.latest(driver), rig.fresh_status('lqr_controller: controller')
     assert before is not None and ctrl_before is not None
     rx_set, t_set = time.monotonic(), rig.now_ns()
     rig.set_rig(fault_right__mode='spike')
@@ -653,7 +654,7 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
 
         # A: the right samples 0.4 tolerance late: still paired, at their mean stamp.
         small = 2 * (int(0.4 * tol_ns) // 2)
-        ctrl_before = rig.fresh_status('lqr_controller')
+        ctrl_before = rig.fresh_status('lqr_controller: controller')
         relay.skewed.clear()
         relay.skew_ns['right'] = small
         rig.spin(1.5)
@@ -667,14 +668,14 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
 
         # B: 3 tolerances late (and 2 from the next sample): nothing pairs, the motor stops.
         rig.wait_running()
-        before = p.latest('roll_estimator')
+        before = p.latest('roll_estimator: estimate')
         rx_b = time.monotonic()
         relay.skewed.clear()
         relay.skew_ns['right'] = 3 * tol_ns
-        rig.said('roll_estimator', rx_b, ERROR, 'estimate invalid')
-        rig.said('lqr_controller', rx_b, ERROR, '', accept=STOPPED)
+        rig.said('roll_estimator: estimate', rx_b, ERROR, 'estimate invalid')
+        rig.said('lqr_controller: controller', rx_b, ERROR, '', accept=STOPPED)
         rig.spin(1.2)
-        during = p.latest('roll_estimator')
+        during = p.latest('roll_estimator: estimate')
         relay.skew_ns['right'] = 0
         t_b, t_b_end = relay.skewed[0], relay.skewed[-1]     # rig time
         rig.wait_running('the loop to recover from the skew', 10.0)
@@ -694,9 +695,9 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
 
         # C: every 10th left sample arrives after the next one.
         rig.wait_running()
-        left = 'lvdt_driver: left'
-        before_drv, before_est = p.latest(left), p.latest('roll_estimator')
-        ctrl_before = rig.fresh_status('lqr_controller')
+        left = 'lvdt_left: sensor'
+        before_drv, before_est = p.latest(left), p.latest('roll_estimator: estimate')
+        ctrl_before = rig.fresh_status('lqr_controller: controller')
         rx_c, t_c = time.monotonic(), rig.now_ns()
         relay.reorder_every['left'] = 10
         rig.spin(2.5)
@@ -707,7 +708,7 @@ def test_skewed_and_out_of_order_stamps(rig: Loop, tmp_path: Path) -> None:
         rig.wait_running()
         refused = int(p.latest(left).values['faults_time_backwards']) - \
             int(before_drv.values['faults_time_backwards'])
-        jumps = int(p.latest('roll_estimator').values['resets_time_jump']) - \
+        jumps = int(p.latest('roll_estimator: estimate').values['resets_time_jump']) - \
             int(before_est.values['resets_time_jump'])
         rig.said(left, rx_c, WARN, 'time_backwards:')
         left_out = [s for s, _ in p.disp['left'] if t_c <= s <= t_c_end]
@@ -797,7 +798,7 @@ def test_estimator_killed_the_controller_watchdog_stops_the_motor(
     t_kill, t_killed = rig.kill('roll_estimator')
     rig.until('the motor command zero after the kill',
               lambda: zero_from(p.truth_array(t_kill), t_kill) is not None, 10.0)
-    rig.said('lqr_controller', rx_kill, ERROR, CTRL_STALE)
+    rig.said('lqr_controller: controller', rx_kill, ERROR, CTRL_STALE)
     # (with no estimate, commands come at the watchdog's 50 Hz: the rig waits
     # lockstep_timeout_s for the other samples, about 0.3 s of wall time each 20 ms)
     rig.spin(0.5)
@@ -830,7 +831,7 @@ def test_estimator_killed_the_controller_watchdog_stops_the_motor(
     applied = bag_rows(bag, '/sim/truth', _joint('his_motor', 'effort'))
     after = [u for s, u in applied if s >= t_zero]
     assert len(after) > 10 and all(u == 0.0 for u in after)
-    assert any(n == 'lqr_controller' and lv == ERROR and m == CTRL_STALE
+    assert any(n == 'lqr_controller: controller' and lv == ERROR and m == CTRL_STALE
                for n, lv, m in bag_diags(bag))
     rig.restart('estimator', rig.start_estimator)
 
@@ -911,7 +912,7 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     assert f'beyond the limit {limit_deg:g} deg' in aborted.values['reason']
     # 'sweep aborted: ...' while ramping, then 'excitation at zero after abort: ...'
     abort_said = ('sweep aborted', 'excitation at zero after abort')
-    rig.said('fvi_sweep', rx0, ERROR, abort_said)
+    rig.said('fvi_sweep: sweep', rx0, ERROR, abort_said)
     # What the sweep sent, from its own record: every command it published, stamped.
     with np.load(Path(aborted.values['output']) / 'raw.npz', allow_pickle=False) as raw:
         sent_ns = [int(x) for x in raw['command_t_ns']]     # exact: float64 rounds ns stamps
@@ -979,7 +980,7 @@ def test_fvi_sweep_beyond_the_roll_limit_aborts_and_ramps_the_moment_to_zero(
     assert recorded[-1][1] == 0.0
     tail = [abs(u) for s, u in recorded if s >= t[start]]
     assert all(b <= a + 1e-12 for a, b in zip(tail, tail[1:]))
-    assert any(n == 'fvi_sweep' and lv == ERROR and m.startswith(abort_said)
+    assert any(n == 'fvi_sweep: sweep' and lv == ERROR and m.startswith(abort_said)
                for n, lv, m in bag_diags(bag))
     assert (Path(aborted.values['output']) / 'report.md').is_file()
     rig.wait_running()

@@ -137,7 +137,7 @@ def test_estimate_follows_the_rig_and_a_sensor_fault_flags_it(domain: Any, ros_c
             assert after, 'no prediction after the last measurement'
             assert all(v > 0.5 for t, v in after if t <= t_meas + invalid_timeout_ns)
             assert all(v < 0.5 for t, v in after if t > t_meas + invalid_timeout_ns)
-            left = 'lvdt_driver: left'
+            left = 'lvdt_left: sensor'
             until('the fault on /diagnostics',
                   lambda: (d := probe.latest(left)) is not None and d.level == 2 and
                   'nan' in d.message)

@@ -32,12 +32,14 @@ def test_every_node_reports_in_sim_time_without_a_clock(ros_context: Any, execut
                                                         tmp_path: Path) -> None:
     sim = Parameter('use_sim_time', value=True)
     nodes = {
-        'lvdt_driver: left': LvdtDriverNode(context=ros_context, parameter_overrides=[
+        'lvdt_driver: sensor': LvdtDriverNode(context=ros_context, parameter_overrides=[
             sim, Parameter('side', value='left')]),
-        'roll_estimator': RollEstimatorNode(context=ros_context, parameter_overrides=[sim]),
-        'lqr_controller': LqrControllerNode(context=ros_context, parameter_overrides=[sim]),
+        'roll_estimator: estimate': RollEstimatorNode(context=ros_context,
+                                                      parameter_overrides=[sim]),
+        'lqr_controller: controller': LqrControllerNode(context=ros_context,
+                                                        parameter_overrides=[sim]),
         'motor_drive: drive': MotorDriveNode(context=ros_context, parameter_overrides=[sim]),
-        'fvi_sweep': FviSweepNode(context=ros_context, parameter_overrides=[
+        'fvi_sweep: sweep': FviSweepNode(context=ros_context, parameter_overrides=[
             sim, Parameter('output_dir', value=str(tmp_path / 'fvi'))]),
         'mcap_recorder: bag': McapRecorderNode(context=ros_context, parameter_overrides=[
             sim, Parameter('output', value=str(tmp_path / 'bag')),
@@ -50,14 +52,22 @@ def test_every_node_reports_in_sim_time_without_a_clock(ros_context: Any, execut
     for node in nodes.values():
         executor.add_node(node)
     heard: dict[str, int] = {}
+    levels: dict[str, int] = {}
+    # The rate checks ('<node>: <task>', diagnostic_updater's frequency status) report too:
+    # without a clock no time has passed, so no rate is judged and none is an error.
+    rates = ('lvdt_driver: sample rate', 'roll_estimator: update rate',
+             'lqr_controller: command rate')
     probe = rclpy.create_node('diag_probe', context=ros_context)
     executor.add_node(probe)
 
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
             heard[s.name] = heard.get(s.name, 0) + 1
+            levels[s.name] = s.level[0] if isinstance(s.level, bytes) else int(s.level)
     probe.create_subscription(DiagnosticArray, '/diagnostics', on_diag, STATE_QOS)
     # Two reports each: the timer keeps running, not one message at start-up.
-    assert spin_until(executor, lambda: all(heard.get(n, 0) >= 2 for n in nodes), 20.0), heard
+    assert spin_until(executor, lambda: all(heard.get(n, 0) >= 2 for n in (*nodes, *rates)),
+                      20.0), heard
+    assert all(levels[n] == 0 for n in rates), levels
     for node in nodes.values():
         assert node.get_clock().now().nanoseconds == 0     # no clock came: still silent before

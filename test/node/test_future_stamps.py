@@ -129,7 +129,7 @@ def test_driver_refuses_a_future_sample(ros_context: Any, executor: Any) -> None
     assert spin_until(executor, lambda: len(out) >= n + 8, 5.0)
     assert all(stamp_to_ns(m.header.stamp) < future for m in out)
     assert drv.checker.counts['time_backwards'] == 0
-    assert probe.counter('lvdt_driver: left', 'future_samples_refused', 1) == 1
+    assert probe.counter('lvdt_driver: sensor', 'future_samples_refused', 1) == 1
 
 
 def test_estimator_refuses_future_samples(ros_context: Any, executor: Any) -> None:
@@ -162,7 +162,7 @@ def test_estimator_refuses_future_samples(ros_context: Any, executor: Any) -> No
     assert spin_until(executor, lambda: len(out) >= n + 15, 5.0)
     assert all(stamp_to_ns(m.header.stamp) < future for m in out)
     assert est.core.filter.stats.resets['time_jump'] == 0
-    assert probe.counter('roll_estimator', 'stamps_refused_future', 2) == 2
+    assert probe.counter('roll_estimator: estimate', 'stamps_refused_future', 2) == 2
 
 
 class Controller:
@@ -207,7 +207,7 @@ def test_controller_refuses_future_and_stale_estimates(ros_context: Any,
     fresh = c.probe.now()
     c.estimate(fresh)
     assert spin_until(executor, lambda: fresh in c.commanded(), 5.0)
-    status = 'lqr_controller'
+    status = 'lqr_controller: controller'
     stale = c.probe.now() - NS // 5                 # 0.2 s old on arrival
     c.estimate(stale)
     assert c.probe.counter(status, 'estimates_dropped_stale', 1) == 1
@@ -243,7 +243,7 @@ def test_estimate_age_bound_follows_a_run_time_change(ros_context: Any,
     spin_until(executor, lambda: False, 0.05)
     old = c.probe.now() - NS // 5                   # 0.2 s old: dropped at 0.05 s
     c.estimate(old)
-    assert c.probe.counter('lqr_controller', 'estimates_dropped_stale', 1) == 1
+    assert c.probe.counter('lqr_controller: controller', 'estimates_dropped_stale', 1) == 1
     assert c.ctrl.set_parameters([Parameter('estimate_max_age_s', value=1.0)])[0].successful
     c.piston()
     older = c.probe.now() - NS // 5

@@ -57,7 +57,7 @@ class Probe:
             STATE_QOS)
         sub(DiagnosticStatus, 'fvi/progress', self.progress.append, STATE_QOS)
         sub(DiagnosticArray, '/diagnostics',
-            lambda m: self.diagnostics.extend(s for s in m.status if s.name == 'fvi_sweep'),
+            lambda m: self.diagnostics.extend(s for s in m.status if s.name == 'fvi_sweep: sweep'),
             STATE_QOS)
         self.lifecycle = self.node.create_client(ChangeState, '/fvi_sweep/change_state')
 

@@ -256,7 +256,7 @@ def test_use_sim_time_is_refused_at_run_time_and_diagnostics_go_on(ros_context: 
     h = Harness(ros_context, executor, autostart=True, mode='active')
     diags: list[Any] = []
     h.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
-        s for s in m.status if s.name == 'lqr_controller'), 10)
+        s for s in m.status if s.name == 'lqr_controller: controller'), 10)
     client = _param_client(h)
     result = _set_remote(h, client, [Parameter('use_sim_time', value=True)])[0]
     assert not result.successful and 'read-only' in result.reason
@@ -276,7 +276,7 @@ def test_diagnostics_come_in_sim_time_before_any_clock(ros_context: Any,
     h = Harness(ros_context, executor, use_sim_time=True)
     diags: list[Any] = []
     h.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
-        s for s in m.status if s.name == 'lqr_controller'), 10)
+        s for s in m.status if s.name == 'lqr_controller: controller'), 10)
     assert h.ctrl.get_clock().now().nanoseconds == 0
     assert spin_until(executor, lambda: len(diags) >= 2, 10.0)
     assert diags[-1].message == 'not configured'

@@ -64,7 +64,9 @@ class Probe:
             driver.pub_diag.get_subscription_count() > 0
 
     def mine(self) -> list[DiagnosticStatus]:
-        return [s for s in self.statuses if s.name == f'lvdt_driver: {self.side}']
+        # the driver's own status, '<node>: sensor' (named lvdt_driver or lvdt_<side>)
+        return [s for s in self.statuses
+                if s.name in ('lvdt_driver: sensor', f'lvdt_{self.side}: sensor')]
 
     def status_where(self, pred: Callable[[DiagnosticStatus], bool]) -> DiagnosticStatus | None:
         return next((s for s in reversed(self.mine()) if pred(s)), None)
@@ -141,7 +143,7 @@ def test_topic_backend_publishes_good_samples_and_drops_bad_ones(ros_context: An
 
         def first_report(f: str = fault, t0: int = t_before) -> tuple[int, Any] | None:
             return next(((t, s) for t, s in probe.stamped if t >= t0 and s.name ==
-                         f'lvdt_driver: {probe.side}' and s.message.startswith(f)), None)
+                         'lvdt_driver: sensor' and s.message.startswith(f)), None)
         assert spin_until(executor, lambda: first_report() is not None, 1.0), fault
         stamp, status = first_report()
         # Reported at once, from the sample's own callback (stamped while the driver took

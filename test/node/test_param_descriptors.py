@@ -125,7 +125,9 @@ def test_read_only_marks_cover_the_nodes_start_only_rules() -> None:
     assert rig <= read_only_names(SimRigParams)
     driver = {n for n in flat_fields(LvdtDriverParams) if n.startswith(lvdt_driver._START_ONLY)}
     assert {'side', 'iio.channel'} <= driver <= read_only_names(LvdtDriverParams)
-    estimator = {n for n in flat_fields(RollEstimatorParams) if n not in LIVE_PARAMS}
+    # a live group (rate_check) is live in every member
+    estimator = {n for n in flat_fields(RollEstimatorParams)
+                 if n not in LIVE_PARAMS and n.split('.')[0] not in LIVE_PARAMS}
     assert 'model_file' in estimator and estimator <= read_only_names(RollEstimatorParams)
     assert 'autostart' in read_only_names(FviSweepParams)
     assert read_only_names(PlayerParams) == set(flat_fields(PlayerParams))

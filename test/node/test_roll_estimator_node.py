@@ -168,7 +168,7 @@ def test_estimate_follows_the_measurements(ros_context: Any, executor: Any) -> N
                       10.0), [paired(m) for m in probe.msgs['diag']]
     diag = next(m for m in probe.msgs['diag'] if paired(m) > 100)
     status = diag.status[0]
-    assert status.name == 'roll_estimator'
+    assert status.name == 'roll_estimator: estimate'
     values = {kv.key: kv.value for kv in status.values}
     assert values['mean_nis'] != 'n/a'
     assert est.core.filter.stats.updates > 100

@@ -73,3 +73,11 @@ def test_lqr_design_says_which_section_it_ignored(tmp_path: Path,
     assert err == [f"his_lqr_design: warning: parameter file {cfg}: section 'lqr_controler' "
                    "is not read for node 'lqr_controller' (did you mean 'lqr_controller'?): "
                    'its parameters are ignored']
+
+
+def test_a_section_for_the_node_in_any_namespace_is_read(tmp_path: Path) -> None:
+    """``/**/<node>``: how rcl matches a node in any namespace (``-r __ns:=/rig1``)."""
+    path = tmp_path / 'ns.yaml'
+    path.write_text('/**/roll_estimator:\n  ros__parameters:\n    gate_sigma: 4.0\n'
+                    'roll_estimator:\n  ros__parameters:\n    jump_sigma: 6.0\n')
+    assert load_node_yaml(path, 'roll_estimator') == {'gate_sigma': 4.0, 'jump_sigma': 6.0}

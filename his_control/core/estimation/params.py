@@ -4,7 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 from his_control.core.errors import ConfigError
-from his_control.core.params import Params, param
+from his_control.core.params import Params, nested, param
+from his_control.core.rate import RateCheckParams
 from his_control.core.rig_description import RigDescription
 
 #: the rig description's defaults (config/rig.yaml states the rig's own values)
@@ -106,6 +107,9 @@ class RollEstimatorParams(Params):
                                             'more than this ahead of the node clock is '
                                             'refused (counted)', lo=0.0, hi=1.0,
                                             read_only=True)
+    #: the band of the update rate (estimates published per second of the node clock; the
+    #: LVDT sample rate): its own status '<node>: update rate'
+    rate_check: RateCheckParams = nested(RateCheckParams)
 
     def check(self) -> None:
         if self.invalid_timeout_s <= self.measurement_timeout_s:
@@ -122,7 +126,8 @@ LIVE_PARAMS = frozenset({
     'gate_sigma', 'outlier_timeout_s', 'jump_window_s', 'jump_confirm_s', 'jump_sigma',
     'jump_outlier_sigma', 'warmup_updates', 'measurement_timeout_s', 'invalid_timeout_s',
     'pair_tolerance_s', 'initial_roll_sigma_rad', 'initial_rate_sigma_rad_s',
-    'initial_disturbance_sigma_nm', 'piston_speed_source', 'max_extrapolation_s'})
+    'initial_disturbance_sigma_nm', 'piston_speed_source', 'max_extrapolation_s',
+    'rate_check'})
 
 
 def check_live_change(old: RollEstimatorParams, new: RollEstimatorParams) -> None:

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from his_control.core.errors import ConfigError, SampleError
 from his_control.core.lvdt.calibration import Calibration, CalibrationParams
 from his_control.core.params import Params, nested, param
+from his_control.core.rate import RateCheckParams
 
 SIDES = ('auto', 'left', 'right')
 BACKENDS = ('topic', 'iio', 'serial')
@@ -93,6 +94,9 @@ class LvdtDriverParams(Params):
     calibration: CalibrationParams = nested(CalibrationParams)
     iio: IioParams = nested(IioParams, read_only=True)
     serial: SerialParams = nested(SerialParams, read_only=True)
+    #: the band of the published sample rate (sample_rate_hz): its own status
+    #: '<node>: sample rate'
+    rate_check: RateCheckParams = nested(RateCheckParams)
 
     def check(self) -> None:
         period_s = 1.0 / self.sample_rate_hz
