@@ -31,6 +31,7 @@ import argparse
 import datetime
 import math
 import os
+import signal
 import sys
 import time
 from functools import partial
@@ -53,7 +54,7 @@ from his_control.core.model_io import load_model
 from his_control.domains import claim_domain
 from his_control.orchestration.description import start_node
 from his_control.orchestration.graph import Graph
-from his_control.orchestration.operator import StageError
+from his_control.orchestration.operator import INTERRUPT, StageError
 from his_control.orchestration.rigs import (HardwareRig, Operator, SimRig, progress,
                                             sim_executor, start_estimator)
 from his_control.orchestration.stage_recorder import StageRecorder
@@ -446,7 +447,21 @@ def _earlier_model(run_dir: Path, manifest: RunManifest) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the job; returns the process exit code."""
+    """Run the job; returns the process exit code. Ctrl-C is raised only at a safe point
+    of a wait (:class:`his_control.orchestration.operator.Interrupt`)."""
+    try:
+        previous = signal.getsignal(signal.SIGINT)
+        INTERRUPT.install()
+    except ValueError:          # not the main thread: the caller handles signals
+        return _main(argv)
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     groups = _check(parser, args)

@@ -61,6 +61,14 @@ def executable(name: str) -> str:
     return found
 
 
+#: Each process gets SIGTERM when the thread that started it ends (util-linux ``setpriv
+#: --pdeathsig``, which execs it: the same pid): a job or test killed by SIGKILL leaves no
+#: node running (a motor_drive left behind would hold the drive; nodes left on a domain that
+#: is claimed again would join the next graph). Graphs are started from main threads only.
+DIE_WITH_PARENT: list[str] = (['setpriv', '--pdeathsig', 'TERM']
+                              if shutil.which('setpriv') else [])
+
+
 class Graph:
     """A set of node processes sharing one domain; a context manager that stops them all."""
 
@@ -107,7 +115,7 @@ class Graph:
         its environment, logged to ``<name>.log``, stopped with the rest)."""
         log_path = self.log_dir / f'{name}.log'
         log_file = open(log_path, 'wb')  # noqa: SIM115 (closed in stop())
-        popen = subprocess.Popen([*self.prefix, *argv], stdout=log_file,
+        popen = subprocess.Popen([*DIE_WITH_PARENT, *self.prefix, *argv], stdout=log_file,
                                  stderr=subprocess.STDOUT, env=self.env,
                                  start_new_session=True)
         proc = NodeProcess(name, popen, log_path, log_file)

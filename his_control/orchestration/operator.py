@@ -5,7 +5,9 @@ processes are still alive, so a crashed node ends the job with its log instead o
 """
 from __future__ import annotations
 
+import signal
 import time
+from types import FrameType
 from typing import Any, Callable
 
 from rclpy.context import Context
@@ -30,6 +32,43 @@ class WaitTimeout(StageError):
 SET_TRIES = 3
 
 
+class Interrupt:
+    """Ctrl-C for a job, raised as KeyboardInterrupt at a safe point.
+
+    Installed as the SIGINT handler (:meth:`install`), it notes a Ctrl-C that comes while a
+    :meth:`GraphOperator.wait` spins and the wait raises it between two executor slices:
+    raised anywhere, it could land inside rclpy's executor or a callback, where it can be
+    swallowed (a hardware job once went on with its drop for 300 s after Ctrl-C) or leave
+    the executor broken for the safe stop that follows. Outside a wait, and for a second
+    Ctrl-C, it raises at once.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self.waiting = 0
+
+    def install(self) -> None:
+        """Handle SIGINT (the main thread only)."""
+        signal.signal(signal.SIGINT, self)
+
+    def __call__(self, _signum: int, _frame: FrameType | None) -> None:
+        if self.waiting and not self.pending:
+            self.pending = True
+            return
+        self.pending = False
+        raise KeyboardInterrupt
+
+    def check(self) -> None:
+        """Raise the noted Ctrl-C (once)."""
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+
+#: The process's one Ctrl-C state (used by GraphOperator.wait whether installed or not).
+INTERRUPT = Interrupt()
+
+
 class GraphOperator:
     """One node and executor on ``ctx``, with the rig's services and parameter clients."""
 
@@ -51,9 +90,19 @@ class GraphOperator:
         value ``progress()`` returns keeps changing (the rig's time advancing, say), however
         slowly the machine runs, and fails only when it stands still for ``timeout_s``.
         """
+        INTERRUPT.waiting += 1
+        try:
+            self._wait(what, predicate, timeout_s, progress)
+        finally:
+            INTERRUPT.waiting -= 1
+
+    def _wait(self, what: str, predicate: Callable[[], bool], timeout_s: float,
+              progress: Callable[[], object] | None) -> None:
+        INTERRUPT.check()
         deadline = time.monotonic() + timeout_s
         last = progress() if progress is not None else None
         while not predicate():
+            INTERRUPT.check()
             if progress is not None:
                 now = progress()
                 if now != last:
