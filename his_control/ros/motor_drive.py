@@ -38,7 +38,7 @@ import dataclasses
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -63,6 +63,8 @@ from his_control.ros.runner import run_node
 BACKENDS = ('canopen', 'analog')
 #: The diagnostics status name.
 STATUS_NAME = 'motor_drive: drive'
+#: A fault's reason stops growing at this length (a drive that keeps adding problems).
+FAULT_TEXT_MAX = 1000
 
 
 @dataclass(frozen=True)
@@ -165,6 +167,12 @@ class MotorDriveParams(DriveGuardParams):
     def guard_params(self) -> DriveGuardParams:
         return DriveGuardParams(**{f.name: getattr(self, f.name)
                                    for f in dataclasses.fields(DriveGuardParams)})
+
+
+def _kind(problem: str) -> str:
+    """What a problem is, without its changing figures: 'PDO overdue', 'EMCY 0x2310',
+    'drive in fault', 'heartbeat lost'."""
+    return problem.split(':')[0].split(' (')[0]
 
 
 def make_drive(p: MotorDriveParams) -> MotorDrive:
@@ -327,12 +335,25 @@ class MotorDriveNode(OutputNode):
         if new:
             self.faults += 1
             self.get_logger().error(f'motor stopped for a fault: {reason}')
-        self.fault = reason
+            self.fault = reason
         if self.drive is not None:
             self._halt(self.drive)
         if new:
             # Said at once, not at the next 1 Hz status (diagnostic_updater's force_update):
             # a supervisor waiting for the ERROR hears it with the stop.
+            self._on_diagnostics()
+        else:
+            self._add_to_fault(reason.split('; '))
+
+    def _add_to_fault(self, problems: Iterable[str]) -> None:
+        """Problems seen after the stop join its reason, each kind once (a drive's state
+        change and its EMCY come in either order; the first alone would hide the other), and
+        are said at once."""
+        added = [p for p in problems
+                 if p and len(self.fault) < FAULT_TEXT_MAX and _kind(p) not in self.fault]
+        if added:
+            self.fault = '; '.join([self.fault, *added])
+            self.get_logger().error(f'while stopped for a fault: {"; ".join(added)}')
             self._on_diagnostics()
 
     # --- inputs ---------------------------------------------------------------------------
@@ -417,7 +438,9 @@ class MotorDriveNode(OutputNode):
             return
         if self.problem.startswith('poll failed'):
             self.problem = ''         # the backend answers again
-        if self.drive_enabled and not self.fault:
+        if self.fault:
+            self._add_to_fault(fb.problems)
+        elif self.drive_enabled:
             if fb.problems:
                 self._stop_for_fault('; '.join(fb.problems))
             elif fb.state not in ENABLED_STATES and not self.guard.estop_latched:

@@ -382,6 +382,40 @@ def test_drive_fault_with_emcy_stops_the_motor_until_cleared_reset_activated(
     assert b.node.faults == 1
 
 
+def test_an_emcy_after_the_fault_state_joins_the_error_at_once(bench_factory: Any) -> None:
+    """The drive's fault state (its statusword TPDO) before its EMCY: the motor stops on the
+    state, and the EMCY that comes later is added to the ERROR and said at once (a supervisor
+    waiting for the EMCY hears it; CI's loaded machine once saw this order, and the ERROR
+    never named the EMCY). Each kind of problem joins once: the fault text stops growing."""
+    b = bench_factory()
+    b.running(8.0)
+    sim = b.sim
+    held: list[int] = []
+    send = sim._send_emcy
+    sim._send_emcy = held.append                       # the EMCY held back: state first
+    sim.inject('fault', 0x2310)
+    assert b.stream(8.0, lambda: 'drive in fault' in b.node.fault)
+    assert 'EMCY' not in b.node.fault and held == [0x2310]
+    assert b.spin(b.sim_state('fault')) and b.speed() == 0.0
+    published: list[DiagnosticArray] = []
+    publish = b.node.pub_diag.publish
+
+    def spy_publish(msg: DiagnosticArray) -> None:
+        published.append(msg)
+        publish(msg)
+    b.node.pub_diag.publish = spy_publish
+    sim._send_emcy = send
+    send(held[0])                                      # the EMCY, late
+    assert b.spin(lambda: 'EMCY 0x2310' in b.node.fault)
+    # Said by the tick that saw it (in the same callback), not at the next 1 Hz status.
+    assert any(s.name == STATUS_NAME and s.level == DiagnosticStatus.ERROR
+               and 'EMCY 0x2310' in s.message for m in published for s in m.status)
+    assert b.node.fault.startswith('drive in fault')
+    text = b.node.fault
+    assert not b.stream(8.0, lambda: b.node.fault != text, timeout_s=0.5)
+    assert b.node.faults == 1 and b.speed() == 0.0
+
+
 # --- the analog backend ----------------------------------------------------------------------
 def test_analog_backend_on_a_simulated_sysfs(bench_factory: Any, tmp_path: Path) -> None:
     dev = rig_device(tmp_path)
