@@ -49,10 +49,41 @@ def lock_dir() -> Path:
     return path
 
 
+class _Rotation:
+    """This process's order of the ids (shuffled by pid, so that processes start apart) and
+    how far its claims have gone through it.
+
+    A process that claims one domain after another (a test session) does not get the same
+    id back until it has gone round, so what a finished claim left on its domain (a
+    participant whose lease has not ended, a killed node's endpoints, a ros2 daemon) is not
+    heard by the next claim. A fixed first choice did that: every test of a serial run got
+    the same domain."""
+
+    def __init__(self) -> None:
+        self.pid = -1
+        self.order: list[int] = []
+        self.cursor = 0
+
+    def ids(self) -> list[int]:
+        """Every id, starting after the last one claimed."""
+        if self.pid != os.getpid():                  # first use, or a forked child
+            self.pid = os.getpid()
+            self.order = list(range(FIRST_ID, LAST_ID + 1))
+            random.Random(self.pid).shuffle(self.order)
+            self.cursor = 0
+        return self.order[self.cursor:] + self.order[:self.cursor]
+
+    def claimed(self, domain_id: int) -> None:
+        self.cursor = (self.order.index(domain_id) + 1) % len(self.order)
+
+
+_ROTATION = _Rotation()
+
+
 def claim_domain(preferred: int | None = None) -> DomainClaim:
-    """Claim ``preferred`` if free, else a free id in random order; RuntimeError if none."""
-    ids = list(range(FIRST_ID, LAST_ID + 1))
-    random.Random(os.getpid()).shuffle(ids)
+    """Claim ``preferred`` if free, else the next free id in this process's rotation (see
+    :class:`_Rotation`); RuntimeError if none."""
+    ids = _ROTATION.ids()
     if preferred is not None:
         ids.remove(preferred) if preferred in ids else None
         ids.insert(0, preferred)
@@ -64,5 +95,7 @@ def claim_domain(preferred: int | None = None) -> DomainClaim:
         except BlockingIOError:
             os.close(fd)
             continue
+        if domain_id != preferred:
+            _ROTATION.claimed(domain_id)
         return DomainClaim(domain_id, fd)
     raise RuntimeError(f'no free ROS domain id in {FIRST_ID}..{LAST_ID}')

@@ -11,6 +11,7 @@ state); any other is refused (success=false, the state unchanged, the node still
 from __future__ import annotations
 
 import itertools
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -144,9 +145,13 @@ class Fleet:
         self.ctx, self.executor, self.tmp_path, self.kind = ctx, executor, tmp_path, kind
         self.requests = Requests(ctx, executor)
         self._count = itertools.count()
+        # Names no other test used: a node of an earlier test (its endpoints heard until
+        # its participant's lease ends) never answers for this one.
+        self.prefix = f'n{uuid.uuid4().hex[:8]}_'
 
     def node_in(self, state: str) -> tuple[ManagedNode, str]:
-        node = NODES[self.kind](self.ctx, f'/n{next(self._count)}', self.tmp_path)
+        node = NODES[self.kind](self.ctx, f'/{self.prefix}{next(self._count)}',
+                                self.tmp_path)
         self.executor.add_node(node)
         fqn = node.get_fully_qualified_name()
         for transition in PATH[state]:
