@@ -45,7 +45,8 @@ def tools_venv() -> Path:
 
 
 class Cli:
-    """Runs ``ros2 ...`` from the tools venv on ``domain_id``.
+    """Runs ``ros2 ...`` from the tools venv on ``domain_id``; as a context manager, stops
+    the domain's ros2 daemon at the end.
 
     ``workspace``: a colcon workspace whose ``install/setup.bash`` is sourced first, as on
     any ROS machine (``AMENT_PREFIX_PATH`` starts at the tools venv: the wheels set none).
@@ -57,6 +58,19 @@ class Cli:
                         ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                         AMENT_PREFIX_PATH=str(VENV), PYTHONUNBUFFERED='1')
         self.env.pop('PYTHONPATH', None)     # the tools venv has its own packages
+
+    def __enter__(self) -> Cli:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop_daemon()
+
+    def stop_daemon(self) -> None:
+        """``ros2 daemon stop`` on this domain: a verb run without ``--no-daemon`` spawns the
+        daemon, which outlives the test for two hours and is a node on the domain when the
+        next test claims it (CI: a two-host test's check that the root namespace sees no
+        node found ``_ros2cli_daemon_<domain>_...``)."""
+        self('daemon', 'stop')
 
     def argv(self, *args: str) -> list[str]:
         """The command line of ``ros2 args...`` (through the workspace's setup, if any)."""

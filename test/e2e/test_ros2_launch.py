@@ -57,7 +57,8 @@ ROOT = Path(__file__).resolve().parents[2]
 def cli(workspace: Path) -> Iterator[Cli]:
     ros2_tools.tools_venv()
     with claim_domain() as claim:
-        yield Cli(claim.domain_id, workspace)
+        with Cli(claim.domain_id, workspace) as cli:
+            yield cli
 
 
 class Probe:

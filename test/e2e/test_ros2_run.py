@@ -50,7 +50,8 @@ COUNTS_PER_REV = 4096.0
 def cli(workspace: Path) -> Iterator[Cli]:
     ros2_tools.tools_venv()
     with claim_domain() as claim:
-        yield Cli(claim.domain_id, workspace)
+        with Cli(claim.domain_id, workspace) as cli:
+            yield cli
 
 
 def publish(cli: Cli, log: Path, topic: str, type_name: str, values: str) -> Run:
@@ -59,8 +60,8 @@ def publish(cli: Cli, log: Path, topic: str, type_name: str, values: str) -> Run
 
 
 def echo_once(cli: Cli, topic: str, type_name: str) -> str:
-    result = cli('topic', 'echo', '--once', '--qos-reliability', 'best_effort', topic,
-                 type_name, timeout_s=WAIT_S)
+    result = cli('topic', 'echo', '--no-daemon', '--once', '--qos-reliability', 'best_effort',
+                 topic, type_name, timeout_s=WAIT_S)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
 

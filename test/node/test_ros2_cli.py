@@ -82,7 +82,8 @@ def running(tools_venv: Path, tmp_path_factory: pytest.TempPathFactory) -> Itera
                 _wait_spinning(ctx, ['sim_rig', 'lqr_controller', 'fvi_sweep'], graph)
             finally:
                 rc.try_shutdown(context=ctx)
-            yield Cli(claim.domain_id)
+            with Cli(claim.domain_id) as cli:
+                yield cli
             graph.check_alive()          # every request above left every node alive
 
 
