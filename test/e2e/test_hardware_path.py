@@ -59,6 +59,8 @@ PEAK_TOLERANCE_DEG = {'passive': 0.05, 'moderate': 0.1, 'aggressive': 0.25}
 #: The rig's pace at most (sim seconds per wall second), in lock step.
 RTF = 4.0
 SINGLE = {'executor': 'single'}
+#: The controller's parameters in this graph (for a restart after a kill).
+CONTROLLER = {**SIM_TIME, **SINGLE, 'autostart': True, 'mode': 'passive'}
 
 
 ERROR = 2
@@ -98,8 +100,7 @@ def hardware_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[O
                 drivers = driver_params(iio / 'iio:device0', port, lockstep=True)
                 PLACES.update(device=iio / 'iio:device0', scratch=tmp_path)
                 start_loop(graph, common={**SIM_TIME, **SINGLE}, names=HARDWARE_LOOP[1:],
-                           params={**drivers,
-                                   'lqr_controller': {'autostart': True, 'mode': 'passive'}})
+                           params={**drivers, 'lqr_controller': CONTROLLER})
                 MOTOR_DRIVE.update({**SIM_TIME, **SINGLE, **drivers['motor_drive']})
                 op.wait('the drive enabled and a valid estimate', lambda: _ready(op), 120.0,
                         progress=op.rig_time_ns)
@@ -221,6 +222,39 @@ def _stopped_from(rows: list[Row], since_ns: int) -> tuple[int, float] | None:
     return None
 
 
+@pytest.fixture
+def drive_ready(hardware_graph: tuple[Operator, Graph]) -> tuple[Operator, Graph]:
+    """The graph as every test leaves it (the drive enabled under a live controller), put
+    back first if an earlier test failed before its own recovery: one failure stays one
+    (CI once saw the fault test fail and the five after it find the drive still faulted)."""
+    op, graph = hardware_graph
+    _, fault_reset = _watch(op)
+    for name, status, params in (('motor_drive', 'motor_drive: drive', MOTOR_DRIVE),
+                                 ('lqr_controller', 'lqr_controller: controller', CONTROLLER)):
+        if not any(p.name == name and p.alive() for p in graph.nodes):
+            for dead in [p for p in graph.nodes if p.name == name]:
+                graph.stop_node(dead)
+            print(f'\n(restarting {name}, which an earlier test left dead)')
+            rx = time.monotonic()
+            start_node(graph, name, params=params)
+            op.wait(f'the new {name} heard', lambda status=status, rx=rx: bool(
+                op.diags_of(status, rx)), 60.0)
+    if op.value('motor_drive: drive', 'fault') in (None, 'none') and \
+            op.value('motor_drive: drive', 'drive_state') == 'operation_enabled':
+        return op, graph
+    print('\n(recovering the drive, which an earlier test left stopped)')
+    op.set_params('sim_rig', {'device_faults.drive': 'none'})
+    op.wait('the fault_reset service', fault_reset.service_is_ready, 30.0)
+    if op.value('motor_drive: drive', 'fault') not in (None, 'none'):
+        op.trigger(fault_reset)
+    op.lifecycle('motor_drive', 'deactivate')          # refused when already inactive
+    op.trigger(op.reset)
+    op.wait('motor_drive to activate', lambda: op.lifecycle('motor_drive', 'activate'), 60.0)
+    op.wait('the drive enabled', lambda: op.value(
+        'motor_drive: drive', 'drive_state') == 'operation_enabled', 30.0)
+    return op, graph
+
+
 #: motor_drive's supervision timeouts in this graph (driver_params(lockstep=True), wall
 #: time; on the rig config/motor_drive.yaml has 0.5 s and 0.1 s).
 DRIVERS = driver_params('.', 1, lockstep=True)['motor_drive']
@@ -250,9 +284,9 @@ FAULTS = (
 @pytest.mark.parametrize('kind,says,recovery,rig_bound_s,wall_bound_s', FAULTS,
                          ids=[f[0] for f in FAULTS])
 def test_drive_faults_stop_the_motor_and_recover(
-        hardware_graph: tuple[Operator, Any], kind: str, says: str, recovery: str,
+        drive_ready: tuple[Operator, Any], kind: str, says: str, recovery: str,
         rig_bound_s: float | None, wall_bound_s: float | None) -> None:
-    op, graph = hardware_graph
+    op, graph = drive_ready
     applied, fault_reset = _watch(op)
     clock = RigClock(op, lambda: applied[-1][0] if applied else 0, 60.0)
     op.set_params('lqr_controller', {'mode': 'passive', 'design.preset': 'moderate'})
@@ -327,11 +361,11 @@ def _drive_loop(op: Operator, clock: RigClock, applied: list[Row]) -> None:
 
 
 def test_motor_drive_killed_the_drive_stops_by_itself(
-        hardware_graph: tuple[Operator, Any]) -> None:
+        drive_ready: tuple[Operator, Any]) -> None:
     """SIGKILL of motor_drive mid-drop: no quick stop is sent, the drive's heartbeat
     consumer (0x1016, configured at configure) stops the motor; a new motor_drive takes the
     drive back."""
-    op, graph = hardware_graph
+    op, graph = drive_ready
     applied, _ = _watch(op)
     clock = RigClock(op, lambda: applied[-1][0] if applied else 0, 60.0)
     _drive_loop(op, clock, applied)
@@ -361,9 +395,9 @@ def test_motor_drive_killed_the_drive_stops_by_itself(
 
 
 def test_controller_killed_motor_drive_times_the_command_out(
-        hardware_graph: tuple[Operator, Any]) -> None:
+        drive_ready: tuple[Operator, Any]) -> None:
     """SIGKILL of the controller mid-drop: motor_drive's own command timeout sends 0."""
-    op, graph = hardware_graph
+    op, graph = drive_ready
     applied, _ = _watch(op)
     clock = RigClock(op, lambda: applied[-1][0] if applied else 0, 60.0)
     _drive_loop(op, clock, applied)
@@ -389,8 +423,7 @@ def test_controller_killed_motor_drive_times_the_command_out(
           f'told 0 at most {rx_zero - rx:.3f} s of wall time after the kill')
     assert rx_zero - rx < 0.1 + 2.0           # command_timeout_s, a status period, a margin
     assert t_lo > 0
-    start_node(graph, 'lqr_controller', params={**SIM_TIME, **SINGLE, 'autostart': True,
-                                                'mode': 'passive'})
+    start_node(graph, 'lqr_controller', params=CONTROLLER)
     op.wait('the new controller to command', lambda: op.value(
         'motor_drive: drive', 'reason') != 'timeout', 60.0, progress=clock.heard_ns)
     _drive_loop(op, clock, applied)
