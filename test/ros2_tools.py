@@ -8,15 +8,19 @@ colcon workspace built with it), and they meet over DDS on a claimed domain, loo
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import signal
 import subprocess
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Iterator
 
 import pytest
+import yaml
+
+from his_control.domains import claim_domain
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS = ROOT.parent / 'shared' / 'ros2-tools'
@@ -99,6 +103,15 @@ class Cli:
         return result
 
 
+@contextlib.contextmanager
+def claimed_cli(workspace: Path | None = None) -> Iterator[Cli]:
+    """The CLI on a freshly claimed domain (the tools venv built first; skips where
+    ros2-tools is absent), its daemon stopped at the end."""
+    tools_venv()
+    with claim_domain() as claim, Cli(claim.domain_id, workspace) as cli:
+        yield cli
+
+
 class Run:
     """``ros2 ARGS...`` in the background in its own session, logged to a file."""
 
@@ -141,6 +154,20 @@ def wait_for(predicate: Callable[[], bool], what: str, *runs: Run) -> None:
         assert time.monotonic() < deadline, \
             f'{what}: not within {RUN_WAIT_S} s\n' + '\n'.join(r.text()[-3000:] for r in runs)
         time.sleep(0.05)
+
+
+def dumped(dump: str) -> dict[str, Any]:
+    """The parameters of a ``ros2 param dump`` (YAML, one node), by dotted name."""
+    out: dict[str, Any] = {}
+
+    def walk(mapping: dict[str, Any], prefix: str) -> None:
+        for key, value in mapping.items():
+            if isinstance(value, dict):
+                walk(value, f'{prefix}{key}.')
+            else:
+                out[prefix + key] = value
+    walk(next(iter(yaml.safe_load(dump).values()))['ros__parameters'], '')
+    return out
 
 
 def lifecycle_set(cli: Cli, node: str, transition: str) -> None:

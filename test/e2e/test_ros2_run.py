@@ -32,7 +32,6 @@ from ros2_tools import Cli, Run, lifecycle_set, wait_for
 
 can = pytest.importorskip('can')
 
-from his_control.domains import claim_domain  # noqa: E402
 from his_control.io.canopen_drive import quiet_socketcand_client  # noqa: E402
 from his_control.sim.can_hub import CanHub  # noqa: E402
 from his_control.sim.cia402_drive import SimulatedCia402Drive  # noqa: E402
@@ -48,10 +47,8 @@ COUNTS_PER_REV = 4096.0
 
 @pytest.fixture(scope='module')
 def cli(workspace: Path) -> Iterator[Cli]:
-    ros2_tools.tools_venv()
-    with claim_domain() as claim:
-        with Cli(claim.domain_id, workspace) as cli:
-            yield cli
+    with ros2_tools.claimed_cli(workspace) as cli:
+        yield cli
 
 
 def publish(cli: Cli, log: Path, topic: str, type_name: str, values: str) -> Run:

@@ -24,7 +24,7 @@ from typing import Any, Iterator
 import pytest
 import ros2_tools
 from conftest import spin_until
-from ros2_tools import Cli
+from ros2_tools import Cli, dumped
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -128,7 +128,7 @@ def test_dump_then_load_round_trips(running: Cli, tmp_path: Path) -> None:
         path.write_text(dump.stdout)
         if node == '/lqr_controller':
             assert 'q_diag:' in dump.stdout
-        described = _blocks(_describe(running, node, *_names(dump.stdout)))
+        described = _blocks(_describe(running, node, *sorted(dumped(dump.stdout))))
         read_only = {n for n, text in described.items() if 'Read only: true' in text}
         load = running.graph('param', 'load', node, str(path))
         out = load.stdout + load.stderr
@@ -140,23 +140,6 @@ def test_dump_then_load_round_trips(running: Cli, tmp_path: Path) -> None:
         assert all('read-only' in line for line in failed.values()), out
         if node == '/lqr_controller':
             assert 'design.q_diag' in ok, out
-
-
-def _names(dump: str) -> list[str]:
-    """Dotted parameter names of a ``ros2 param dump`` (YAML, one node)."""
-    import yaml
-    doc = yaml.safe_load(dump)
-    params = next(iter(doc.values()))['ros__parameters']
-    out: list[str] = []
-
-    def walk(mapping: dict[str, Any], prefix: str) -> None:
-        for key, value in mapping.items():
-            if isinstance(value, dict):
-                walk(value, f'{prefix}{key}.')
-            else:
-                out.append(prefix + key)
-    walk(params, '')
-    return sorted(out)
 
 
 def test_set_takes_a_double_array_and_refuses_read_only(running: Cli) -> None:
