@@ -32,7 +32,7 @@ import pytest
 import yaml
 
 import ros2_tools
-from ros2_tools import Cli, Run, lifecycle_set, wait_for
+from ros2_tools import Cli, Run, dumped, lifecycle_set, wait_for
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -42,7 +42,6 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from his_control.core.params import load_node_yaml  # noqa: E402
-from his_control.domains import claim_domain  # noqa: E402
 from his_control.orchestration.description import HARDWARE_NODES, LOOP  # noqa: E402
 from his_control.orchestration.description import NODES, RECORDED_TOPICS  # noqa: E402
 from his_control.orchestration.graph import Graph  # noqa: E402
@@ -55,10 +54,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope='module')
 def cli(workspace: Path) -> Iterator[Cli]:
-    ros2_tools.tools_venv()
-    with claim_domain() as claim:
-        with Cli(claim.domain_id, workspace) as cli:
-            yield cli
+    with ros2_tools.claimed_cli(workspace) as cli:
+        yield cli
 
 
 class Probe:
@@ -118,32 +115,39 @@ def param_dump(cli: Cli, node: str) -> dict[str, Any]:
     """``ros2 param dump NODE``, flattened."""
     result = cli.graph('param', 'dump', node)
     assert result.returncode == 0, result.stdout + result.stderr
-    return _flat(result.stdout)
+    return dumped(result.stdout)
 
 
-def _flat(dump: str) -> dict[str, Any]:
-    """The parameters of a ``ros2 param dump`` (one node), by dotted name."""
-    doc = yaml.safe_load(dump)
-    out: dict[str, Any] = {}
-
-    def walk(mapping: dict[str, Any], prefix: str) -> None:
-        for key, value in mapping.items():
-            if isinstance(value, dict):
-                walk(value, f'{prefix}{key}.')
-            else:
-                out[prefix + key] = value
-    walk(next(iter(doc.values()))['ros__parameters'], '')
-    return out
+#: asyncio's words when a child's exit status was taken before its watcher could read it.
+LOST_STATUS = re.compile(r'Unknown child process pid (\d+), will report returncode 255')
+DIED = re.compile(r'process has died \[pid (\d+), exit code (-?\d+)')
 
 
 def ended_cleanly(run: Run, processes: int) -> None:
-    """Ctrl-C: launch and every process it started exit 0, no FATAL, no traceback."""
+    """Ctrl-C: launch and every process it started exit 0, no FATAL, no traceback.
+
+    One race is not the node's: Ctrl-C in a terminal reaches every process of the group,
+    and launch then signals each one itself; when a node has already ended by then,
+    ``Popen.send_signal`` polls it and so reaps it before asyncio's child watcher does. The
+    watcher then says 'Unknown child process pid N, will report returncode 255' and launch
+    reports exit code 255 for that node (CPython's ThreadedChildWatcher race,
+    python/cpython#86276; seen once in a fresh-clone suite, for one lvdt_driver). Its
+    status is lost to launch, so that node is neither counted clean nor failed: every other
+    one must have finished cleanly (at least half of them), and nothing else may have died.
+    """
     code = run.ctrl_c(timeout_s=60.0)
     text = run.text()
     assert code == 0, text[-5000:]
     assert 'FATAL' not in text and 'Traceback' not in text, text[-5000:]
-    assert len(re.findall(r'process has finished cleanly', text)) == processes, text[-5000:]
-    assert 'process has died' not in text, text[-5000:]
+    lost = set(LOST_STATUS.findall(text))
+    died = DIED.findall(text)
+    assert all(pid in lost and status == '255' for pid, status in died), text[-5000:]
+    clean = len(re.findall(r'process has finished cleanly', text))
+    # (most must show their exit code: a race that took them all would prove nothing)
+    assert clean + len(died) == processes and 2 * len(died) <= processes, text[-5000:]
+    if died:
+        print(f'\n(launch lost the exit status of pids {[d[0] for d in died]} to the '
+              f'child-watcher race; the other {clean} finished cleanly)')
 
 
 def test_sim_rig_launch_in_a_namespace_with_its_files_recording(
@@ -275,12 +279,12 @@ def test_every_node_by_ros2_run_round_trips_its_parameters_and_ends_cleanly(
         for exe, node in targets.items():
             dump = None
 
-            def dumped(node: str = node) -> bool:
+            def got_dump(node: str = node) -> bool:
                 nonlocal dump
                 result = cli.graph('param', 'dump', node)
                 dump = result.stdout if result.returncode == 0 else None
                 return dump is not None
-            wait_for(dumped, f'ros2 param dump {node}', runs[exe])
+            wait_for(got_dump, f'ros2 param dump {node}', runs[exe])
             assert dump is not None
             path = tmp_path / f'{exe}.params.yaml'
             path.write_text(dump)
@@ -288,10 +292,10 @@ def test_every_node_by_ros2_run_round_trips_its_parameters_and_ends_cleanly(
             out = load.stdout + load.stderr
             said = {ln.split()[2]: ln for ln in out.splitlines()
                     if ln.startswith('Set parameter ')}
-            assert set(said) == set(_flat(dump)), f'{node}: not every parameter loaded\n{out}'
+            assert set(said) == set(dumped(dump)), f'{node}: not every parameter loaded\n{out}'
             refused = {k: ln for k, ln in said.items() if not ln.endswith('successful')}
             loaded[node] = len(said) - len(refused)
-            values = _flat(dump)
+            values = dumped(dump)
             # ros2 param load reads a double whose str() has an exponent (1e-05) as a string
             # (ros2/ros2cli#834, ros2/rclpy#1672, open in Jazzy): the node refuses the type
             # and keeps its value. Every other refusal is of a read-only parameter.
