@@ -765,13 +765,18 @@ def _busy_motor(rig: Loop) -> float:
     rig.call(rig.probe.drop, 'drop test')
     rig.spin(0.4)
     rig.wait_running()
-    speed = max(abs(r[2]) for r in rig.probe.truth[-HOLD:])
-    assert speed > 5.0, f'the motor is not working after the drop: {speed} rad/s'
-    # Kill while a command is in force (on a loaded machine the watchdog stops the motor now
-    # and then between two late estimates).
-    rig.until('a non-zero command', lambda: rig.probe.cmds[-1][1] != 0.0 and
-              rig.probe.truth[-1][1] != 0.0, 5.0)
-    return speed
+
+    def busy() -> bool:
+        """The motor turning (> 5 rad/s over the last HOLD samples) under a non-zero
+        command in force."""
+        truth = rig.probe.truth
+        return rig.probe.cmds[-1][1] != 0.0 and truth[-1][1] != 0.0 and \
+            max(abs(r[2]) for r in truth[-HOLD:]) > 5.0
+    # Kill while the loop works the motor. A wait, not a look at one moment: on a loaded
+    # machine the watchdog stops the motor now and then between two late estimates (a
+    # look at 0.4 s once found 3.6 rad/s), and the loop drives it again at the next one.
+    rig.until('the motor working under a non-zero command after the drop', busy, 3.0)
+    return max(abs(r[2]) for r in rig.probe.truth[-HOLD:])
 
 
 def _motor_stopped(truth: np.ndarray, t_zero: int, speed: float) -> float:
