@@ -6,12 +6,15 @@ use_sim_time; the probe listens to the live ``roll/estimate`` and compares it, m
 stamp, with the estimate recorded in the bag. The live filter starts fresh at the first
 sample played (the recorded one had run before the recording started), so valid estimates
 from 1 s after the first live one are compared. The first 6 s of the bag (the drop at
-about 2.6 s) are played at x0.5: at x1 the best-effort sensor topics (lvdt/*/raw,
+about 2.6 s) are played at x0.25 (``RATE``): at x1 the best-effort sensor topics (lvdt/*/raw,
 lvdt/*/displacement) lost a third of the samples on a loaded 2-core machine. Measured at x0.5:
 944 to 968 of about 980 recorded valid estimates had a live one at the same stamp, RMS 4e-06
 to 8e-06 rad, max 1.1e-04 rad (a lost sample changes the filter's path until it converges
-back; with nothing lost the offline replay agrees exactly). Tolerances, with margin for a
-busier machine: half the stamps matched, RMS < 1e-4 rad, max < 1e-3 rad (0.06 deg, against a
+back; with nothing lost the offline replay agrees exactly). A fresh-clone serial suite
+(stop 26) lost 6 % at x0.5 and missed the RMS bound (893 of 948 matched, RMS 1.3e-4 rad,
+max 3.1e-3 rad): the replay now runs at x0.25, half the rate for starved processes to keep
+up with. Tolerances, with margin for a busier
+machine: half the stamps matched, RMS < 1e-4 rad, max < 1e-3 rad (0.06 deg, against a
 4.56 deg peak).
 """
 from __future__ import annotations
@@ -36,6 +39,8 @@ from his_control.ros.msgs import stamp_to_ns  # noqa: E402
 from his_control.core.units import NS  # noqa: E402
 
 STEP = Path(__file__).resolve().parents[2] / 'bags' / 'reference' / 'passive_step'
+#: The replay's speed (see the module).
+RATE = 0.25
 
 
 def test_live_estimate_reproduces_the_recorded_one(
@@ -73,10 +78,11 @@ def test_live_estimate_reproduces_the_recorded_one(
         assert spin_until(executor, lambda: all(probe.count_publishers(t) > 0 for t in topics),
                           30.0), {t: probe.count_publishers(t) for t in topics}
         player = graph.start('bag_player', params={
-            'bag': str(STEP), 'rate': 0.5, 'duration_s': 6.0,
+            'bag': str(STEP), 'rate': RATE, 'duration_s': 6.0,
             'topics': 'lvdt/left/raw,lvdt/right/raw,actuator/state',
             'delay_s': 1.0, 'wait_for_subscribers': 1})
-        assert spin_until(executor, lambda: not player.alive(), 30.0), 'replay never ended'
+        assert spin_until(executor, lambda: not player.alive(), 6.0 / RATE + 30.0), \
+            'replay never ended'
         assert player.popen.returncode == 0, player.log_tail()
         # The last estimates in flight: until the live one reaches the end of what was
         # played (bounded: a lost last sample is judged by the counts below).
