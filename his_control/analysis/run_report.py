@@ -326,8 +326,12 @@ def build_report(folder: Path, out: Path) -> Path:
         else:
             notes.append(f'stage {stage.name}: no closed-loop model: {res.refused}')
     path = write_report(out, runs, ident, manifest.rig)
+    # What the report is made of: of each stage that ran more than once, the newest.
+    lines = ['', '## Recordings', '', 'The stages this report is made of, each with its bag '
+             f'(relative to the run folder, {MANIFEST} lists every stage that ran):', '']
+    lines += [f'- {stage.name}: `{stage.bag}`' for stage in stages]
     if notes:
-        with open(path, 'a') as f:
-            f.write('\n'.join(['', '## Notes on the recordings', ''] +
-                              [f'- {n}' for n in notes]) + '\n')
+        lines += ['', '## Notes on the recordings', ''] + [f'- {n}' for n in notes]
+    with open(path, 'a') as f:
+        f.write('\n'.join(lines) + '\n')
     return path

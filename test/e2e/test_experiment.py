@@ -99,8 +99,12 @@ def test_main_job_short_run(tmp_path: Path) -> None:
     assert all(s['status'] == 'done' for s in stages)
     assert 'the estimator restarts on it' in more.stdout     # the run's identified model
     assert (out / 'README.md').read_text() == first
-    assert (out / 'report' / 'drop_step_passive.csv').read_bytes() != \
-        (out / 'drop_step_passive.csv').read_bytes()
+    # The passive drop on the simulated rig may repeat to the last bit: which bag each
+    # figure came from is in the report's list of recordings.
+    newest = [s for s in stages if s['name'] == 'drop_step_passive_2'][0]['bag']
+    assert f'- drop_step_passive_2: `{newest}`' in (out / 'report' / 'README.md').read_text()
+    assert 'drop_step_passive_2' not in first
+    assert f'- drop_step_passive: `{stages[1]["bag"]}`' in first
     assert (out / 'report' / 'drop_step_moderate.csv').read_bytes() == \
         (out / 'drop_step_moderate.csv').read_bytes()
 
