@@ -39,7 +39,7 @@
   <!-- Run-time dependencies with no system-package rosdep key: not declared above (a pip
        rule cannot be released on the ROS build farm, and rosdep's pip installs land outside
        any venv). Install them from PyPI with the versions pinned in requirements.txt.
-       pip-only: canopen filterpy mcap mcap-ros2-support zstandard -->
+       pip-only: canopen filterpy foxglove-sdk mcap mcap-ros2-support zstandard -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-flake8</test_depend>

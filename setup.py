@@ -18,6 +18,7 @@ NODES = {
     'mcap_recorder': 'his_control.ros.mcap_recorder:main',
     'bag_player': 'his_control.ros.bag_player:main',
     'control_loop': 'his_control.ros.control_loop:main',   # the loop's nodes in one process
+    'live_view': 'his_control.ros.live_view:main',   # the live graph in Foxglove / Lichtblick
 }
 TOOLS = {
     'his_experiment': 'his_control.orchestration.experiment:entry',
@@ -38,6 +39,7 @@ setup(
         ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         ('share/' + PACKAGE + '/config/models', glob('config/models/*.yaml')),
         ('share/' + PACKAGE + '/config/drives', glob('config/drives/*.eds')),
+        ('share/' + PACKAGE + '/config/foxglove', glob('config/foxglove/*.json')),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],

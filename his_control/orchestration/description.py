@@ -52,6 +52,7 @@ NODES: dict[str, NodeSpec] = {spec.name: spec for spec in (
              managed=True),
     NodeSpec('mcap_recorder', 'mcap_recorder', None),
     NodeSpec('bag_player', 'bag_player', None),
+    NodeSpec('live_view', 'live_view', 'live_view.yaml'),   # Foxglove / Lichtblick
 )}
 
 #: The closed loop: the rig (or on the real rig, the hardware drivers), the two LVDT drivers,

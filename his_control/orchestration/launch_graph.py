@@ -14,7 +14,8 @@ Managed nodes are configured, then activated, by launch's lifecycle events (Jazz
 ``LifecycleNode`` has no autostart): the controller always (in ``mode``), ``motor_drive`` and
 ``roll_actuator`` only with ``enable_drive:=true`` (otherwise left inactive: the operator
 activates them, as the main job asks before it enables the drive), ``fvi_sweep`` (with
-``fvi:=true``) is configured only: activating it starts a sweep.
+``fvi:=true``) is configured only: activating it starts a sweep. ``live_view:=true`` adds
+the Foxglove live view (its own file and ``params_file``; it moves nothing).
 
 Needs the ROS 2 launch system (``launch``, ``launch_ros``): a ROS install, or the tools venv
 of the tests. Nothing else in the package imports this module.
@@ -75,6 +76,9 @@ def arguments(rig: str) -> list[DeclareLaunchArgument]:
         DeclareLaunchArgument('bag', default_value='',
                               description='the recorder\'s bag folder (must not exist); '
                               'empty: bags/<UTC time> in the working folder'),
+        DeclareLaunchArgument('live_view', default_value='false', choices=['true', 'false'],
+                              description='start live_view: the graph in Foxglove or '
+                              'Lichtblick at ws://127.0.0.1:8765 (live_view.yaml)'),
         DeclareLaunchArgument('fvi', default_value='false', choices=['true', 'false'],
                               description='add fvi_sweep, configured (activate it to sweep)'),
         DeclareLaunchArgument('log_level', default_value='info',
@@ -164,6 +168,12 @@ def _graph(context: LaunchContext, rig: str) -> list[Any]:
             recorder['output'] = str(bag)
         actions += _node('mcap_recorder', 'mcap_recorder', ns, recorder, cfg['log_level'],
                          False)
+    if _flag(context, 'live_view'):
+        spec = NODES['live_view']
+        assert spec.config is not None
+        view = node_parameters('live_view', [config_dir / spec.config, *extra])
+        view['use_sim_time'] = sim_time
+        actions += _node(spec.executable, spec.name, ns, view, cfg['log_level'], False)
     return actions
 
 

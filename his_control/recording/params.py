@@ -20,7 +20,8 @@ def split_list(text: str) -> list[str]:
     return [item.strip() for item in text.split(',') if item.strip()]
 
 
-def _check_regex(name: str, pattern: str) -> None:
+def check_regex(name: str, pattern: str) -> None:
+    """ConfigError naming ``name`` unless ``pattern`` is a regular expression."""
     try:
         re.compile(pattern)
     except re.error as exc:
@@ -74,8 +75,8 @@ class RecorderParams(Params):
                              'those named by running nodes\' model_file parameters')
 
     def check(self) -> None:
-        _check_regex('topic_regex', self.topic_regex)
-        _check_regex('exclude_regex', self.exclude_regex)
+        check_regex('topic_regex', self.topic_regex)
+        check_regex('exclude_regex', self.exclude_regex)
 
     @property
     def selects_something(self) -> bool:
@@ -120,7 +121,7 @@ class PlayerParams(Params):
                               read_only=True)
 
     def check(self) -> None:
-        _check_regex('exclude_regex', self.exclude_regex)
+        check_regex('exclude_regex', self.exclude_regex)
         parse_remaps(self.remap)
 
     @property
