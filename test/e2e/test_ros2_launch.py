@@ -161,13 +161,16 @@ def test_sim_rig_launch_in_a_namespace_with_its_files_recording(
     est['roll_estimator']['ros__parameters']['pair_tolerance_s'] = 0.0009
     est_file.write_text(yaml.safe_dump(est))
     override = tmp_path / 'override.yaml'
-    override.write_text(yaml.safe_dump({'lqr_controller': {'ros__parameters': {
-        'max_speed_rad_s': 123.0}}}))
+    override.write_text(yaml.safe_dump({
+        'lqr_controller': {'ros__parameters': {'max_speed_rad_s': 123.0}},
+        'live_view': {'ros__parameters': {'port': 0}}}))      # any free port
     bag = tmp_path / 'bag'
     probe.estimate('/rig1/roll/estimate')
+    probe.diagnostics()
     run = Run(cli, tmp_path / 'launch.log', 'launch', 'his_control', 'sim_rig.launch.py',
               'namespace:=rig1', 'mode:=active', 'preset:=aggressive', 'record:=true',
-              f'bag:={bag}', f'config_dir:={config}', f'params_file:={override}')
+              f'bag:={bag}', f'config_dir:={config}', f'params_file:={override}',
+              'live_view:=true')
     overrides = {'lqr_controller': {'mode': 'active', 'design.preset': 'aggressive',
                                     'max_speed_rad_s': 123.0}}    # the arguments, the file
     try:
@@ -182,11 +185,20 @@ def test_sim_rig_launch_in_a_namespace_with_its_files_recording(
             wrong = {k: (v, dumped.get(k)) for k, v in expected.items() if dumped.get(k) != v}
             assert not wrong, f'{name} does not run with its files: {wrong}'
         assert param_dump(cli, '/rig1/roll_estimator')['pair_tolerance_s'] == 0.0009
+        # the live view: its file and the override, its topics in the namespace, localhost
+
+        def served(topic: str) -> bool:
+            return f'{topic} clients' in probe.diags.get('live_view: server', {})
+        probe.until(lambda: served('/rig1/roll/estimate') and served('/diagnostics'),
+                    'the live view serving /rig1/roll/estimate and /diagnostics', run)
+        view = probe.diags['live_view: server']
+        assert view['address'].startswith('ws://127.0.0.1:') and view['port'] != '0', view
+        assert view['client_publish'] == 'off' and view['parameters'] == 'off', view
         assert run.proc.poll() is None, run.text()[-5000:]
     except BaseException:
         run.kill()
         raise
-    ended_cleanly(run, len(LOOP) + 1)
+    ended_cleanly(run, len(LOOP) + 2)       # the loop, the recorder, the live view
     recorded = read_bag(bag)
     assert recorded.ok, recorded.damage
     assert set(recorded.topics) <= {t if t.startswith('/') else f'/rig1/{t}'
@@ -263,6 +275,7 @@ def _run_args(tmp: Path) -> dict[str, tuple[str, ...]]:
         'bag_player': ('-p', f'bag:={reference}', '-p', 'loop:=true', '-p',
                        'topics:=/sim/truth', '-p', 'publish_clock:=false'),
         'control_loop': ('-r', '__ns:=/composed'),
+        'live_view': ('-p', 'port:=0'),
     }
 
 

@@ -101,6 +101,7 @@ MODULES: dict[str, Dist] = {
     'canopen': Dist(None, 'canopen'),
     'control': Dist(None, 'control'),
     'filterpy': Dist(None, 'filterpy'),
+    'foxglove': Dist(None, 'foxglove-sdk'),
     'mcap': Dist(None, 'mcap'),
     'mcap_ros2': Dist(None, 'mcap-ros2-support'),
     'rosbags': Dist(None, 'rosbags'),
