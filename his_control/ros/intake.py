@@ -46,15 +46,26 @@ class PolledSubscription:
     def drain(self) -> int:
         """Take what is queued, at most ``depth`` messages, oldest first; pass each to the
         callback. Returns how many were taken (0 once destroyed)."""
+        return self._take(False, self._callback)
+
+    def drain_raw(self, on_message: Callable[[bytes, dict[str, int]], None]) -> int:
+        """As :meth:`drain`, but each message serialized (its CDR bytes as taken from the
+        wire), with its MessageInfo, passed to ``on_message``; not to the callback."""
+        return self._take(True, on_message)
+
+    def _take(self, raw: bool, deliver: Callable[..., None]) -> int:
         n = 0
         while n < self.depth and not self._destroyed:
             with self._handle:
-                taken = self._handle.take_message(self.msg_type, False)
+                taken = self._handle.take_message(self.msg_type, raw)
             if taken is None:
                 return n
             n += 1
             self.taken += 1
-            self._callback(taken[0])
+            if raw:
+                deliver(taken[0], taken[1])
+            else:
+                deliver(taken[0])
         if n == self.depth:
             self.full_drains += 1
         return n

@@ -62,28 +62,7 @@ class _Served:
     type_name: str
     throttle: Throttle
     log: Callable[..., Any]
-    subscription: RawPolledSubscription | None = None
-
-
-class RawPolledSubscription(PolledSubscription):
-    """A polled subscription (``his_control.ros.intake``: the executor never wakes for it)
-    that takes serialized messages with their MessageInfo."""
-
-    def drain_raw(self, on_message: Callable[[bytes, dict[str, int]], None]) -> int:
-        """Take what is queued, at most ``depth`` messages, oldest first, serialized; pass
-        each with its info to ``on_message``. Returns how many were taken."""
-        n = 0
-        while n < self.depth and not self._destroyed:
-            with self._handle:
-                taken = self._handle.take_message(self.msg_type, True)
-            if taken is None:
-                return n
-            n += 1
-            self.taken += 1
-            on_message(taken[0], taken[1])
-        if n == self.depth:
-            self.full_drains += 1
-        return n
+    subscription: PolledSubscription | None = None
 
 
 class LiveViewNode(Node):
@@ -227,15 +206,15 @@ class LiveViewNode(Node):
         if self.binding.value.allow_client_publish:
             self._publish_client_messages()
 
-    def _subscribe(self, topic: str, state: _Served) -> RawPolledSubscription:
+    def _subscribe(self, topic: str, state: _Served) -> PolledSubscription:
         offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
         qos = subscription_qos(offered, self.binding.value.qos_depth)
         if self.binding.value.best_effort and qos.durability != DurabilityPolicy.TRANSIENT_LOCAL:
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos.depth,
                              reliability=ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.VOLATILE)
-        return RawPolledSubscription(self, message_class(state.type_name), topic, qos,
-                                     lambda _msg: None)
+        return PolledSubscription(self, message_class(state.type_name), topic, qos,
+                                  lambda _msg: None)     # drained raw, never to it
 
     def _drain(self) -> None:
         """Forward what the subscribed topics queued since the last drain (the poll timer).
